@@ -1,5 +1,20 @@
 cmake_minimum_required(VERSION 3.18)
-project(flowmotion VERSION 0.1.0 LANGUAGES C)
+# The version is written once, in flowmotion.h (FM_VERSION_MAJOR/MINOR/PATCH);
+# pyproject.toml reads the same lines, and fm_version() returns them.
+file(STRINGS ${CMAKE_CURRENT_SOURCE_DIR}/libflowmotion/include/flowmotion.h FM_VERSION_LINES
+     REGEX "^#define FM_VERSION_(MAJOR|MINOR|PATCH) +[0-9]+ *$")
+foreach(part MAJOR MINOR PATCH)
+  if(NOT FM_VERSION_LINES MATCHES "FM_VERSION_${part} +([0-9]+)")
+    message(FATAL_ERROR "flowmotion.h: no '#define FM_VERSION_${part} N' line")
+  endif()
+  set(FM_VERSION_${part} ${CMAKE_MATCH_1})
+endforeach()
+project(flowmotion VERSION ${FM_VERSION_MAJOR}.${FM_VERSION_MINOR}.${FM_VERSION_PATCH}
+        LANGUAGES C)
+if(DEFINED SKBUILD_PROJECT_VERSION AND NOT SKBUILD_PROJECT_VERSION VERSION_EQUAL PROJECT_VERSION)
+  message(FATAL_ERROR "pyproject.toml's version ${SKBUILD_PROJECT_VERSION} is not "
+                      "flowmotion.h's ${PROJECT_VERSION}")
+endif()
 
 # Layout: kernels/ (OpenCL C, embedded at build time), libflowmotion/
 # (public header + host C sources), python/ (cffi binding, built when
@@ -45,6 +60,7 @@ set(FM_KERNELS
   ${CMAKE_CURRENT_SOURCE_DIR}/kernels/constraints.cl
   ${CMAKE_CURRENT_SOURCE_DIR}/kernels/given_t.cl
   ${CMAKE_CURRENT_SOURCE_DIR}/kernels/robust.cl
+  ${CMAKE_CURRENT_SOURCE_DIR}/kernels/covariance.cl
   ${CMAKE_CURRENT_SOURCE_DIR}/kernels/hs.cl)
 set(FM_KERNELS_C ${CMAKE_CURRENT_BINARY_DIR}/fm_kernels.c)
 string(REPLACE ";" "|" FM_KERNELS_ARG "${FM_KERNELS}")
@@ -60,13 +76,22 @@ add_custom_target(fm_kernels_embed DEPENDS ${FM_KERNELS_C})
 # ---- the library ---------------------------------------------------------
 set(FM_SOURCES
   libflowmotion/src/status.c
+  libflowmotion/src/version.c
   libflowmotion/src/context.c
   libflowmotion/src/plan.c
+  libflowmotion/src/passes.c
   libflowmotion/src/solve.c
   libflowmotion/src/bh.c
+  libflowmotion/src/masks.c
   libflowmotion/src/subspace.c
+  libflowmotion/src/sphere.c
+  libflowmotion/src/given_t.c
   libflowmotion/src/general.c
+  libflowmotion/src/subspace_optimized.c
   libflowmotion/src/robust.c
+  libflowmotion/src/auto.c
+  libflowmotion/src/covariance.c
+  libflowmotion/src/methods.c
   libflowmotion/src/estimate.c
   libflowmotion/src/flow_hs.c
   ${FM_KERNELS_C})

@@ -36,6 +36,10 @@ uniform in [2, 10], Gaussian flow noise of 0.1 px):
   (sub-benchmarks in subprocesses with POCL_MAX_PTHREAD_COUNT, PoCL 3.1's
   variable, and POCL_CPU_MAX_CU_COUNT, its name from PoCL 4.0, both set);
 * context creation time with a warm and with a cold PoCL kernel cache;
+* Horn-Schunck flow (bench/flow_hs.py): error and time per pair on Yosemite,
+  scikit-image's stereo_motorcycle and 40-60 px synthetic motions, beside
+  OpenCV's DIS (medium) and Farneback, and the Yosemite camera translation
+  from each flow;
 * the ratios against the goals of issue 6.
 
 Measuring more cores: on a machine with N cores run
@@ -66,7 +70,10 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
 
+import flow_hs  # noqa: E402
 import flowmotion  # noqa: E402
+from flowmotion.io import atomic_write  # noqa: E402
+from flowmotion.viz import save_figure  # noqa: E402
 import numpy_impl  # noqa: E402
 
 SIZES = [(320, 240), (640, 480), (1280, 720), (1920, 1080)]
@@ -546,8 +553,8 @@ def thread_child(args):
     rng = np.random.default_rng(7)
     block = np.stack([scene(w, h, cam, rng) for _ in range(BATCH_MAX)])
     with ctx.plan(w, h, cam) as plan:
-        plan.estimate_many(block)
-        st = measure(lambda: plan.estimate_many(block), budget, warm=False)
+        plan.estimate_many(block, "bh-translation")
+        st = measure(lambda: plan.estimate_many(block, "bh-translation"), budget, warm=False)
         out["rows"].append({"what": f"bh-translation batched x{BATCH_MAX} {w}x{h} (per field)",
                             "stats": per_field(st, BATCH_MAX)})
     ctx.close()
@@ -600,10 +607,11 @@ def kernel_timing_child(args):
     rng = np.random.default_rng(12)
     block = np.stack([scene(w2, h2, cam2, rng) for _ in range(BATCH_MAX)])
     plan2 = ctx.plan(w2, h2, cam2)
-    cases.append((f"bh-translation {w2}x{h2}", lambda: plan2.estimate(block[0])))
+    cases.append((f"bh-translation {w2}x{h2}",
+                  lambda: plan2.estimate(block[0], "bh-translation")))
     for n in (10, BATCH_MAX):
         cases.append((f"bh-translation {w2}x{h2} batch of {n}",
-                      lambda n=n: plan2.estimate_many(block[:n])))
+                      lambda n=n: plan2.estimate_many(block[:n], "bh-translation")))
     for name, fn in cases:
         fn()   # warm-up
         time.sleep(0.01)
@@ -1134,7 +1142,10 @@ def write_markdown(result, path):
             L.append(f"| {gl['goal']} | {gl['target']} | {gl['measured']:.3g} | "
                      f"{'yes' if gl['met'] else 'no'} | {gl['detail']} |")
         L.append("")
-    with open(path, "w") as fh:
+    if result.get("flow_hs"):
+        L.extend(flow_hs.markdown(result["flow_hs"]))
+        L.append("")
+    with atomic_write(path, "w") as fh:
         fh.write("\n".join(L))
 
 
@@ -1186,7 +1197,7 @@ def write_plot(result, path, log):
                  f"{pocl.group(0) if pocl else mi['pocl_version']}, {result['date'][:10]}",
                  fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return True
 
@@ -1230,6 +1241,7 @@ def main(argv=None):
     ap.add_argument("--trials", type=int, default=None, help="noise seeds per OpenCV scene")
     ap.add_argument("--no-opencv", action="store_true")
     ap.add_argument("--no-numpy", action="store_true")
+    ap.add_argument("--no-flow", action="store_true", help="skip the Horn-Schunck rows")
     ap.add_argument("--no-plot", action="store_true")
     ap.add_argument("--bandwidth-bin", default=None, help="a built fm_bandwidth "
                     "(default: compile bench/bandwidth.c with cc, else build/fm_bandwidth)")
@@ -1317,6 +1329,8 @@ def main(argv=None):
         result["threads"] = bench_threads(args, bw_exe, log)
         result["kernel_timing"] = bench_kernel_timing(log)
         result["context"] = bench_context(args, log)
+        if not args.no_flow:
+            result["flow_hs"] = flow_hs.bench_flow(ctx, args, log)
     finally:
         if bw_tmp:
             shutil.rmtree(bw_tmp, ignore_errors=True)
@@ -1328,7 +1342,7 @@ def main(argv=None):
     result["args"] = {"quick": args.quick, "budget_s": args.budget, "threads": args.threads,
                       "trials": args.trials, "opencv_size": "%dx%d" % args.opencv_size,
                       "sizes": ["%dx%d" % s for s in args.sizes]}
-    with open(os.path.join(out_dir, "bench.json"), "w") as fh:
+    with atomic_write(os.path.join(out_dir, "bench.json"), "w") as fh:
         json.dump(result, fh, indent=1)
     write_markdown(result, os.path.join(out_dir, "bench.md"))
     if not args.no_plot:

@@ -36,11 +36,34 @@ inline int fm_flow_valid(float u, float v)
 #define FM_HSUM8(a) ((double)(((a).s0 + (a).s1) + ((a).s2 + (a).s3)) + \
                      (double)(((a).s4 + (a).s5) + ((a).s6 + (a).s7)))
 
-/* Validity of 8 interleaved pixels loaded as a float16. */
-inline int8 fm_valid8(float16 f)
+/* Without AVX-512, 512-bit vectors (float16, double8, long8) must not
+ * cross a function call, builtins included: clang passes them differently
+ * from the AVX-512 ABI and warns at every call ("... without 'avx512f'
+ * enabled changes the ABI"; 58 warnings on stderr at each cold build on an
+ * AVX2 CPU). There the macros below build them from and take them apart
+ * into 256-bit halves (float8, double4), which AVX2 passes in one register;
+ * the arithmetic on the whole vector stays an operator, so PoCL still emits
+ * SIMD code for it; selects on them are written as the ternary operator.
+ * With AVX-512 the 512-bit builtins are one instruction each and are kept
+ * (the halves cost the given-T pass ~15% there). Tested by
+ * tests/python/test_kernel_build.py on both targets. */
+#ifdef __AVX512F__
+#define FM_VLOAD16(p) vload16(0, (p))
+#define FM_VSTORE16(a, p) vstore16((a), 0, (p))
+#define FM_CVT_D8(f8) convert_double8(f8)
+#define FM_CVT_L8(i8) convert_long8(i8)
+#else
+#define FM_VLOAD16(p) ((float16)(vload8(0, (p)), vload8(0, (p) + 8)))
+#define FM_VSTORE16(a, p) do { vstore8((a).lo, 0, (p)); vstore8((a).hi, 0, (p) + 8); } while (0)
+#define FM_CVT_D8(f8) ((double8)(convert_double4((f8).lo), convert_double4((f8).hi)))
+#define FM_CVT_L8(i8) ((long8)(convert_long4((i8).lo), convert_long4((i8).hi)))
+#endif
+
+/* Validity of 8 interleaved pixels: u = f.even, v = f.odd of a float16. */
+inline int8 fm_valid8(float8 u, float8 v)
 {
-    return (as_int8(as_uint8(f.even) & 0x7fffffffu) <= (int)FM_LIMIT_BITS) &
-           (as_int8(as_uint8(f.odd) & 0x7fffffffu) <= (int)FM_LIMIT_BITS);
+    return (as_int8(as_uint8(u) & 0x7fffffffu) <= (int)FM_LIMIT_BITS) &
+           (as_int8(as_uint8(v) & 0x7fffffffu) <= (int)FM_LIMIT_BITS);
 }
 
 /* Eight pixels of one row from `col` on into the float16 f (interleaved
@@ -52,9 +75,9 @@ inline int8 fm_valid8(float16 f)
 #define FM_LOAD8(frow, mrow, has_mask, xs, col, width, limit, f, xv, ok)                    \
     do {                                                                                    \
         if ((col) + 8 <= (width)) {                                                         \
-            f = vload16(0, (frow) + 2 * (col));                                             \
+            f = FM_VLOAD16((frow) + 2 * (col));                                             \
             xv = vload8(0, (xs) + (col));                                                   \
-            ok = fm_valid8(f);                                                              \
+            ok = fm_valid8(f.even, f.odd);                                                  \
             if (has_mask)                                                                   \
                 ok &= convert_int8(vload8(0, (mrow) + (col))) != 0;                         \
             if ((limit) < 8)                                                                \
@@ -70,7 +93,7 @@ inline int8 fm_valid8(float16 f)
                 oa_[l_] = (in_ && fm_flow_valid(fa_[2 * l_], fa_[2 * l_ + 1]) &&            \
                            (!(has_mask) || (mrow)[cc_])) ? -1 : 0;                          \
             }                                                                               \
-            f = vload16(0, fa_);                                                            \
+            f = FM_VLOAD16(fa_);                                                            \
             xv = vload8(0, xa_);                                                            \
             ok = vload8(0, oa_);                                                            \
         }                                                                                   \

@@ -16,6 +16,10 @@
  * Output per row of centres (FM_NCON doubles): count, D (6, packed 11 22 33
  * 12 23 13), then sum x_i, y_i, x_i^2, y_i^2, x_i y_i over the valid
  * centres (for the noise covariances of eq. 7 assembled on the host).
+ * With write_tau != 0 each centre's (dithered) tau_i also goes to
+ * taus[cyi * ncx + cxi] as (tau, 1), or (0, 0, 0, 0) where its patch has an
+ * invalid pixel: the per-constraint vectors of the covariance and of the
+ * robust reweighting (libflowmotion/src/subspace.c).
  */
 #define FM_NCON 12
 
@@ -40,7 +44,8 @@ inline float2 fm_gauss2(uint seed_lo, uint seed_hi, uint index)
 
 /* Add one constraint (already in normalised units) and its centre to acc. */
 inline void fm_add_constraint(double *acc, double a0, double a1, double a2, double xc, double yc,
-                              float sigma_d, uint seed_lo, uint seed_hi, uint index)
+                              float sigma_d, uint seed_lo, uint seed_hi, uint index,
+                              __global float4 *taus, int write_tau)
 {
     if (sigma_d > 0.f) {
         const float n = sigma_d * fm_gauss2(seed_lo, seed_hi, index).x;
@@ -49,6 +54,8 @@ inline void fm_add_constraint(double *acc, double a0, double a1, double a2, doub
         a1 += n * yc * is;
         a2 += n * is;
     }
+    if (write_tau)
+        taus[index] = (float4)((float)a0, (float)a1, (float)a2, 1.f);
     acc[0] += 1.0;
     acc[1] += a0 * a0; acc[2] += a1 * a1; acc[3] += a2 * a2;
     acc[4] += a0 * a1; acc[5] += a1 * a2; acc[6] += a0 * a2;
@@ -71,7 +78,7 @@ __kernel void fm_constraints(__global const float *flow,
                              float sigma_d, uint seed_lo, uint seed_hi,
                              __global const float *xt, __global const float *xs,
                              __global const float *yt, __global const float *ys,
-                             __global double *partial)
+                             __global double *partial, __global float4 *taus, int write_tau)
 {
     const int cyi = get_global_id(0);
     if (cyi >= ncy)
@@ -107,11 +114,14 @@ __kernel void fm_constraints(__global const float *flow,
                 t2 += c * (u * ysr - v * xsv);
             }
         }
-        if (bad)
+        if (bad) {
+            if (write_tau)
+                taus[cyi * ncx + cxi] = (float4)0.f;
             continue;
+        }
         fm_add_constraint(acc, FM_HSUM8(t0) * cam.inv_fy, FM_HSUM8(t1) * cam.inv_fx,
                           FM_HSUM8(t2), xt[col_c], yt[row_c], sigma_d, seed_lo, seed_hi,
-                          (uint)(cyi * ncx + cxi));
+                          (uint)(cyi * ncx + cxi), taus, write_tau);
     }
     __global double *out = partial + (size_t)cyi * FM_NCON;
     for (int i = 0; i < FM_NCON; ++i)
@@ -128,7 +138,8 @@ __kernel void fm_constraints_dense(__global const float *flow,
                                    float sigma_d, uint seed_lo, uint seed_hi,
                                    __global const float *xt, __global const float *xs,
                                    __global const float *yt, __global const float *ys,
-                                   __global double *partial)
+                                   __global double *partial, __global float4 *taus,
+                                   int write_tau)
 {
     const int cyi = get_global_id(0);
     if (cyi >= ncy)
@@ -171,11 +182,14 @@ __kernel void fm_constraints_dense(__global const float *flow,
         vstore8(t1, 0, ta1);
         vstore8(t2, 0, ta2);
         vstore8(use, 0, ua);
-        for (int l = 0; l < 8; ++l)
+        for (int l = 0; l < 8; ++l) {
             if (ua[l])
                 fm_add_constraint(acc, ta0[l] * cam.inv_fy, ta1[l] * cam.inv_fx, ta2[l],
                                   xt[col_c + l], yt[row_c], sigma_d, seed_lo, seed_hi,
-                                  (uint)(cyi * ncx + cxi + l));
+                                  (uint)(cyi * ncx + cxi + l), taus, write_tau);
+            else if (write_tau && cxi + l < ncx)
+                taus[cyi * ncx + cxi + l] = (float4)0.f;
+        }
     }
     __global double *out = partial + (size_t)cyi * FM_NCON;
     for (int i = 0; i < FM_NCON; ++i)

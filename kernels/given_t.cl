@@ -11,12 +11,21 @@
  * (eq. 17) -- and its minimiser over Omega is [EB] eq. 14; for w = 1 it is
  * [BH] eq. 74 (the ML_ab norm of the general-motion case).
  *
- * Output per row (FM_NGT doubles): count, S_tt = sum w t^2, b = sum w t k (3),
- * H = sum w k k^T (6, packed 11 22 33 12 23 13), with t = T . q, k = K T.
+ * Per-pixel weights (robust estimation, auto's inlier set): with weighted != 0
+ * every pixel's w is multiplied by wts[pixel] (in [0, 1]).
+ * Noise-corrected ML_2 (auto, c2 > 0): w = 1 / (|A T|^2 + c2) instead of
+ * 1 / |A T|^2, i.e. the ML_2 residual down-weighted by |A T|^2 / (|A T|^2 + c2)
+ * where the translational flow |A T| / Z is below the noise (c = sigma /
+ * median(1/Z)); the host subtracts sigma^2 sum w |A T|^2 (the last sum), the
+ * expected weighted noise, so that the objective's mean does not depend on T.
+ *
+ * Output per row (FM_NGT doubles): sum of the pixel weights (the count when
+ * unweighted), S_tt = sum w t^2, b = sum w t k (3), H = sum w k k^T (6, packed
+ * 11 22 33 12 23 13), with t = T . q, k = K T, and sum w |A T|^2.
  * Pixels where |A T|^2 < 1e-12 (the focus of expansion) carry no information
- * about the perpendicular component and are skipped when w = 1/|A T|^2.
+ * about the perpendicular component and are skipped when ml2 != 0.
  */
-#define FM_NGT 11
+#define FM_NGT 12
 
 /* Eight pixels at a time in double: the minimisations that call this pass
  * need E(T) smooth in T to well below float32 resolution near the optimum,
@@ -25,6 +34,7 @@ inline void fm_given_t_rows(__global const float *flow,
                             __global const uchar *mask, int has_mask,
                             int width, int height, fm_cam cam,
                             double4 T, int ml2, __global const float *xt, int row_step,
+                            __global const float *wts, int weighted, double c2,
                             __global double *partial)
 {
     /* row_step > 1: every row_step-th row only, the cheap objective of the
@@ -36,22 +46,25 @@ inline void fm_given_t_rows(__global const float *flow,
     const double ifx = cam.inv_fx, ify = cam.inv_fy;
     const double be_c = -T.y + y * T.z;
     double8 a0 = 0, a1 = 0, a2 = 0, a3 = 0, a4 = 0, a5 = 0, a6 = 0, a7 = 0, a8 = 0, a9 = 0,
-            a10 = 0;
+            a10 = 0, a11 = 0;
     __global const float *frow = flow + (size_t)row * width * 2;
     __global const uchar *mrow = mask + (size_t)row * width;
+    __global const float *wrow = wts + (size_t)row * width;
     for (int c0 = 0; c0 < width; c0 += 8) {
         float16 f;
-        float8 xf;
+        float8 xf, rw = (float8)1.f;
         int8 ok;
         if (c0 + 8 <= width) {
-            f = vload16(0, frow + 2 * c0);
+            f = FM_VLOAD16(frow + 2 * c0);
             xf = vload8(0, xt + c0);
+            if (weighted)
+                rw = vload8(0, wrow + c0);
             ok = (as_int8(as_uint8(f.even) & 0x7fffffffu) <= (int)FM_LIMIT_BITS) &
                  (as_int8(as_uint8(f.odd) & 0x7fffffffu) <= (int)FM_LIMIT_BITS);
             if (has_mask)
                 ok &= (convert_int8(vload8(0, mrow + c0)) != 0);
         } else { /* the ragged end: pad with invalid pixels */
-            float fa[16], xa[8];
+            float fa[16], xa[8], wa[8];
             int oka[8];
             for (int j = 0; j < 8; ++j) {
                 const int col = c0 + j;
@@ -59,31 +72,38 @@ inline void fm_given_t_rows(__global const float *flow,
                 fa[2 * j] = in ? frow[2 * col] : 0.f;
                 fa[2 * j + 1] = in ? frow[2 * col + 1] : 0.f;
                 xa[j] = in ? xt[col] : 0.f;
+                wa[j] = in && weighted ? wrow[col] : 1.f;
                 oka[j] = in && fm_flow_valid(fa[2 * j], fa[2 * j + 1]) &&
                          (!has_mask || mrow[col] != 0);
                 oka[j] = oka[j] ? -1 : 0;
             }
-            f = vload16(0, fa);
+            f = FM_VLOAD16(fa);
             xf = vload8(0, xa);
+            rw = vload8(0, wa);
             ok = vload8(0, oka);
         }
-        const double8 x = convert_double8(xf);
-        const double8 u = convert_double8(select((float8)0.f, f.even, ok)) * ifx;
-        const double8 v = convert_double8(select((float8)0.f, f.odd, ok)) * ify;
+        /* 512-bit values through operators only (common.cl): a ? b : c is
+         * select(c, b, a) lane by lane */
+        const float8 uf = select((float8)0.f, f.even, ok), vf = select((float8)0.f, f.odd, ok);
+        const double8 x = FM_CVT_D8(xf);
+        const double8 u = FM_CVT_D8(uf) * ifx;
+        const double8 v = FM_CVT_D8(vf) * ify;
         const double8 al = -T.x + x * T.z;
         const double8 n2 = al * al + be_c * be_c;
-        long8 use = convert_long8(ok);
+        long8 use = FM_CVT_L8(ok);
         double8 w = (double8)1.0;
         if (ml2) {
             use &= (n2 >= 1e-12);
-            w = 1.0 / select((double8)1.0, n2, use);
+            w = 1.0 / (use ? n2 + c2 : (double8)1.0);
         }
-        w = select((double8)0.0, w, use);
+        const double8 pw = use ? FM_CVT_D8(rw) : (double8)0.0;
+        w = use ? w * pw : (double8)0.0;
         const double8 t = T.x * v - T.y * u + T.z * (u * y - v * x);
         const double8 ss = x * x + (y * y + 1.0), sT = x * T.x + (y * T.y + T.z);
         const double8 k0 = ss * T.x - sT * x, k1 = ss * T.y - sT * y, k2 = ss * T.z - sT;
         const double8 wt = w * t;
-        a0 += select((double8)0.0, (double8)1.0, use);
+        a0 += pw;
+        a11 += w * n2;
         a1 += wt * t;
         a2 += wt * k0; a3 += wt * k1; a4 += wt * k2;
         const double8 wk0 = w * k0, wk1 = w * k1;
@@ -95,25 +115,29 @@ inline void fm_given_t_rows(__global const float *flow,
     out[0] = FM_HSUMD8(a0); out[1] = FM_HSUMD8(a1); out[2] = FM_HSUMD8(a2);
     out[3] = FM_HSUMD8(a3); out[4] = FM_HSUMD8(a4); out[5] = FM_HSUMD8(a5);
     out[6] = FM_HSUMD8(a6); out[7] = FM_HSUMD8(a7); out[8] = FM_HSUMD8(a8);
-    out[9] = FM_HSUMD8(a9); out[10] = FM_HSUMD8(a10);
+    out[9] = FM_HSUMD8(a9); out[10] = FM_HSUMD8(a10); out[11] = FM_HSUMD8(a11);
 }
 
 __kernel void fm_given_t(__global const float *flow, __global const uchar *mask, int has_mask,
                          int width, int height, fm_cam cam, double4 T, int ml2,
-                         __global const float *xt, int row_step, __global double *partial)
+                         __global const float *xt, int row_step, __global const float *wts,
+                         int weighted, double c2, __global double *partial)
 {
-    fm_given_t_rows(flow, mask, has_mask, width, height, cam, T, ml2, xt, row_step, partial);
+    fm_given_t_rows(flow, mask, has_mask, width, height, cam, T, ml2, xt, row_step, wts,
+                    weighted, c2, partial);
 }
 
 /* Is the translation observable? For a motion (T, Omega), with
  * w = 1/|A T|^2 and the rotational flow removed, the flow ALONG A T is what
  * depth explains and the flow ACROSS it is the residual:
  *   along = sum w ((A T) . (u - B Omega))^2,  across = sum w (T . q - (K T) . Omega)^2.
- * Output per row (FM_NEV doubles): count, across, along. */
+ * weighted != 0: each pixel's terms also carry its weight wts[pixel] (auto,
+ * robust estimation). Output per row (FM_NEV doubles): count, across, along. */
 #define FM_NEV 3
 __kernel void fm_evidence(__global const float *flow, __global const uchar *mask, int has_mask,
                           int width, int height, fm_cam cam, double4 T, double4 om,
-                          __global const float *xt, int row_step, __global double *partial)
+                          __global const float *xt, int row_step, __global const float *wts,
+                          int weighted, __global double *partial)
 {
     /* a test, not an estimate: every row_step-th row is plenty */
     const int row = get_global_id(0) * row_step;
@@ -126,22 +150,25 @@ __kernel void fm_evidence(__global const float *flow, __global const uchar *mask
     double8 cnt = 0, across = 0, along = 0;
     __global const float *frow = flow + (size_t)row * width * 2;
     __global const uchar *mrow = mask + (size_t)row * width;
+    __global const float *wrow = wts + (size_t)row * width;
     const int wv = width & ~7;
     for (int c0 = 0; c0 < wv; c0 += 8) {
-        const float16 f = vload16(0, frow + 2 * c0);
-        int8 ok = fm_valid8(f);
+        const float16 f = FM_VLOAD16(frow + 2 * c0);
+        int8 ok = fm_valid8(f.even, f.odd);
         if (has_mask)
             ok &= convert_int8(vload8(0, mrow + c0)) != 0;
-        const double8 x = convert_double8(vload8(0, xt + c0));
+        const float8 xf = vload8(0, xt + c0);
+        const float8 uf = select((float8)0.f, f.even, ok), vf = select((float8)0.f, f.odd, ok);
+        const double8 x = FM_CVT_D8(xf);
         const double8 al = -T.x + x * T.z, n2 = al * al + be * be;
-        const long8 use = convert_long8(ok) & (n2 >= 1e-12);
-        const double8 u = convert_double8(select((float8)0.f, f.even, ok)) * cam.inv_fx -
-                          (ur0 + x * (urx - om.y * x));
-        const double8 v = convert_double8(select((float8)0.f, f.odd, ok)) * cam.inv_fy -
-                          (vr0 - x * (om.y * y + om.z));
-        const double8 w = select((double8)0.0, 1.0 / select((double8)1.0, n2, use), use);
+        const long8 use = FM_CVT_L8(ok) & (n2 >= 1e-12);
+        const double8 u = FM_CVT_D8(uf) * cam.inv_fx - (ur0 + x * (urx - om.y * x));
+        const double8 v = FM_CVT_D8(vf) * cam.inv_fy - (vr0 - x * (om.y * y + om.z));
+        double8 w = use ? 1.0 / (use ? n2 : (double8)1.0) : (double8)0.0;
+        if (weighted)
+            w *= FM_CVT_D8(vload8(0, wrow + c0));
         const double8 pa = al * u + be * v, pe = be * u - al * v;
-        cnt += select((double8)0.0, (double8)1.0, use);
+        cnt += use ? (double8)1.0 : (double8)0.0;
         along += w * pa * pa;
         across += w * pe * pe;
     }
@@ -154,9 +181,10 @@ __kernel void fm_evidence(__global const float *flow, __global const uchar *mask
         const double u = fu * cam.inv_fx - (ur0 + x * (urx - om.y * x));
         const double v = fv * cam.inv_fy - (vr0 - x * (om.y * y + om.z));
         const double pa = al * u + be * v, pe = be * u - al * v;
+        const double wi = (weighted ? wrow[col] : 1.0) / n2;
         c += 1.0;
-        al_ += pa * pa / n2;
-        ac += pe * pe / n2;
+        al_ += wi * pa * pa;
+        ac += wi * pe * pe;
     }
     __global double *out = partial + (size_t)get_global_id(0) * FM_NEV;
     out[0] = c; out[1] = ac; out[2] = al_;

@@ -6,24 +6,41 @@
  *      (the brightness-constancy error plus alpha^2 times the departure from
  *      smoothness: [HS]'s brightness-change constraint, smoothness measure and
  *      their minimisation).
- * Made usable for motions of several pixels the usual way (e.g. Brox et al.,
- * ECCV 2004; Sun, Roth & Black, "Secrets of Optical Flow Estimation", CVPR
- * 2010 [SRB]): a Gaussian pyramid, coarse to fine; at each level frame1 is
- * warped by the current flow w and the brightness constraint is linearised
- * about w, so that the unknown is the total flow U = w + dU:
+ * Made usable for motions of many pixels the usual way (e.g. Brox et al.,
+ * ECCV 2004 [BBPW]; Sun, Roth & Black, "Secrets of Optical Flow Estimation",
+ * CVPR 2010 [SRB]): a Gaussian pyramid, coarse to fine; at each level frame1
+ * is warped by the current flow w and the brightness constraint is
+ * linearised about w, so that the unknown is the total flow U = w + dU:
  *      Ix U + Iy V + It' = 0,   It' = I1(x + w) - I0(x) - Ix w_u - Iy w_v.
- * The discrete Euler-Lagrange equations of the energy above, with the
- * 4-neighbour Laplacian and N = the number of in-image neighbours (a Neumann
- * boundary), are per pixel
- *      [Ix^2 + a N, Ix Iy; Ix Iy, Iy^2 + a N] (U, V) = a (sum U_n, sum V_n) - It' (Ix, Iy),
- * a = alpha^2, whose exact pointwise solution given the neighbours is [HS]'s
- * update with the neighbour mean (Ubar, Vbar) = (sum U_n, sum V_n) / N:
- *      (U, V) = (Ubar, Vbar) - (Ix, Iy) (Ix Ubar + Iy Vbar + It') / (Ix^2 + Iy^2 + a N).
- * [HS] iterate it Jacobi-style; here it is applied by red-black successive
- * over-relaxation (pixels with (row + col) even, then odd, each relaxed by
- * omega), which converges an order of magnitude faster. After every warp the
- * flow is median filtered ([SRB]'s heuristic, which removes the outliers of
- * the linearisation).
+ *
+ * Robust penalties ([SRB]'s "Classic-C"; Black & Anandan, CVIU 63, 1996):
+ * either square of the energy may be replaced by the Charbonnier function
+ *      rho(s^2) = 2 eps^2 (sqrt(1 + s^2 / eps^2) - 1)   (s^2 for |s| << eps, 2 eps |s| beyond),
+ * with s the brightness residual (eps = data_eps, in units of the intensity
+ * range) and s = |grad w| (eps = smooth_eps, pixels per pixel); eps = 0
+ * keeps [HS]'s square. The minimiser is approached by lagged weights
+ * (iteratively reweighted least squares, [BBPW] section 3): at the start of
+ * each warp, from the current flow w,
+ *      psi = rho'(r^2)  = 1 / sqrt(1 + r^2 / data_eps^2),  r = I1(x + w) - I0(x),
+ *      g   = rho'(|grad w|^2) = 1 / sqrt(1 + |grad w|^2 / smooth_eps^2)  (per pixel),
+ * and the edge between neighbours p and n weighs g_pn = h_p h_n, h = sqrt(g)
+ * (the geometric mean of the two diffusivities; h = 1 for the square). The
+ * discrete Euler-Lagrange equations, a = alpha^2, W = sum_n g_pn over the
+ * in-image neighbours (a Neumann boundary; W = N, their number, for [HS]),
+ * are per pixel
+ *      [psi Ix^2 + a W, psi Ix Iy; psi Ix Iy, psi Iy^2 + a W] (U, V)
+ *          = a (sum g_pn U_n, sum g_pn V_n) - psi It' (Ix, Iy),
+ * whose exact pointwise solution given the neighbours is [HS]'s update with
+ * the weighted neighbour mean (Ubar, Vbar) = (sum g_pn U_n, sum g_pn V_n) / W:
+ *      (U, V) = (Ubar, Vbar) - psi (Ix, Iy) (Ix Ubar + Iy Vbar + It')
+ *                                    / (psi (Ix^2 + Iy^2) + a W).
+ * (psi enters by scaling Ix, Iy and It' by sqrt(psi).) [HS] iterate it
+ * Jacobi-style; here it is applied by red-black successive over-relaxation
+ * (pixels with (row + col) even, then odd, each relaxed by omega), which
+ * converges an order of magnitude faster. After every warp the flow is
+ * median filtered ([SRB]'s heuristic, which removes the outliers of the
+ * linearisation). The host (flow_hs.c) sets a = alpha^2 f^(2 l) at level l
+ * (f = alpha_level_factor, l = 0 the finest) and the warps per level.
  *
  * Layouts. Images are float32 row-major; the flow between kernels is float2
  * (u, v) interleaved, the library's layout. The SOR sweeps work on a split
@@ -32,20 +49,23 @@
  * k = col >> 1 in its row of that colour's plane, stored at
  * (row + 1) * P + k + 1, with P = 8 * ceil(ceil(w / 2) / 8) + 2. The guard
  * row above and below, the guard column left and right and the padding past
- * the last pixel of a row are zero, so missing neighbours add nothing and
- * every SOR work-item handles 8 consecutive pixels of one colour with plain
- * float8 loads (PoCL does not vectorise the strided red-black access on its
- * own). The planes, each (h + 2) * P floats: FM_HS_U, FM_HS_V (the flow),
- * and per pixel, scaled by s = (Ix^2 + Iy^2 + a N)^-1/2, FM_HS_GX = s Ix,
- * FM_HS_GY = s Iy, FM_HS_C = s It', and FM_HS_INVN = 1 / N; plane
- * (quantity, colour) starts at (2 quantity + colour) plane_size.
+ * the last pixel of a row are zero, so missing neighbours add nothing (their
+ * h is 0) and every SOR work-item handles 8 consecutive pixels of one colour
+ * with plain float8 loads (PoCL does not vectorise the strided red-black
+ * access on its own). The planes, each (h + 2) * P floats: FM_HS_U, FM_HS_V
+ * (the flow), and per pixel, scaled by s = (psi (Ix^2 + Iy^2) + a W)^-1/2,
+ * FM_HS_GX = s sqrt(psi) Ix, FM_HS_GY = s sqrt(psi) Iy, FM_HS_C = s
+ * sqrt(psi) It', then FM_HS_K = h_p / W and FM_HS_H = h_p; plane (quantity,
+ * colour) starts at (2 quantity + colour) plane_size, FM_HS_PLANES in all.
  */
 #define FM_HS_U 0
 #define FM_HS_V 1
 #define FM_HS_GX 2
 #define FM_HS_GY 3
 #define FM_HS_C 4
-#define FM_HS_INVN 5
+#define FM_HS_K 5
+#define FM_HS_H 6
+#define FM_HS_PLANES 14 /* 7 quantities x 2 colours; flow_hs.c sizes the buffer so */
 
 /* Clamped (edge-replicating) read of an image. */
 inline float fm_hs_px(__global const float *img, int w, int h, int x, int y)
@@ -126,16 +146,38 @@ __kernel void fm_hs_gradient(__global const float *img, int w, int h, __global f
                  fm_hs_px(img, w, h, col, row + 1), fm_hs_px(img, w, h, col, row + 2)));
 }
 
+/* The square root h = g^1/2 of the diffusivity g = 1 / sqrt(1 + |grad w|^2 /
+ * eps^2) of the current flow (see the top), per pixel into hbuf; |grad w|^2 =
+ * |du/dx|^2 + |du/dy|^2 + |dv/dx|^2 + |dv/dy|^2 by central differences
+ * (one-sided at the border). eps = smooth_eps > 0 (the host skips the
+ * kernel and fills hbuf with 1 for eps = 0). h >= 1e-3 keeps W > 0. */
+__kernel void fm_hs_diffusivity(__global const float2 *flow, int w, int h, float inv_eps2,
+                                __global float *hbuf)
+{
+    const int col = get_global_id(0), row = get_global_id(1);
+    if (col >= w || row >= h)
+        return;
+    const int cl = max(col - 1, 0), cr = min(col + 1, w - 1);
+    const int ru = max(row - 1, 0), rd = min(row + 1, h - 1);
+    /* w, h >= 8, so cr > cl and rd > ru */
+    const float2 dx = (flow[(size_t)row * w + cr] - flow[(size_t)row * w + cl]) / (float)(cr - cl);
+    const float2 dy = (flow[(size_t)rd * w + col] - flow[(size_t)ru * w + col]) / (float)(rd - ru);
+    const float q = dot(dx, dx) + dot(dy, dy);
+    hbuf[(size_t)row * w + col] = max(rsqrt(sqrt(1.0f + q * inv_eps2)), 1e-3f);
+}
+
 /* Linearise the brightness constraint about the current flow (see the top)
  * and write the SOR coefficients and the flow of every pixel into the split
  * layout: Ix, Iy are the average of the gradient of I0 at x and of I1 at
  * x + w ([SRB]'s blend 0.5), It = I1(x + w) - I0(x), with I1 and its
- * gradient interpolated bilinearly. Where x + w leaves the image the
+ * gradient interpolated bilinearly; the data weight psi (0 < psi <= 1, 1
+ * when inv_deps2 = 0) comes from r = It. Where x + w leaves the image the
  * constraint is dropped (Ix = Iy = It' = 0): the flow there is filled in by
- * the smoothness term alone. */
+ * the smoothness term alone. hbuf holds h per pixel (fm_hs_diffusivity). */
 __kernel void fm_hs_derivatives(__global const float *I0, __global const float2 *G0,
                                 __global const float *I1, __global const float2 *G1,
                                 __global const float2 *flow, int w, int h, float a,
+                                float inv_deps2, __global const float *hbuf,
                                 __global float *split, int P, int plane_size)
 {
     const int col = get_global_id(0), row = get_global_id(1);
@@ -156,10 +198,15 @@ __kernel void fm_hs_derivatives(__global const float *I0, __global const float2 
     const float2 bg = G1[j + w] + fx * (G1[j + w + 1] - G1[j + w]);
     const float i1 = t1 + fy * (b1 - t1);
     const float2 g = 0.5f * (G0[i] + (tg + fy * (bg - tg)));
-    const float ix = inside ? g.x : 0.0f, iy = inside ? g.y : 0.0f;
-    const float itp = inside ? (i1 - I0[i]) - ix * f.x - iy * f.y : 0.0f;
-    const float n = (float)((col > 0) + (col < w - 1) + (row > 0) + (row < h - 1));
-    const float sc = rsqrt(ix * ix + iy * iy + a * n); /* a n >= 2 a > 0 */
+    const float r = i1 - I0[i];
+    const float sp = rsqrt(sqrt(1.0f + r * r * inv_deps2)); /* sqrt(psi) */
+    const float ix = inside ? sp * g.x : 0.0f, iy = inside ? sp * g.y : 0.0f;
+    const float itp = inside ? sp * r - ix * f.x - iy * f.y : 0.0f;
+    const float hp = hbuf[i];
+    const float hn = (col > 0 ? hbuf[i - 1] : 0.0f) + (col < w - 1 ? hbuf[i + 1] : 0.0f) +
+                     (row > 0 ? hbuf[i - w] : 0.0f) + (row < h - 1 ? hbuf[i + w] : 0.0f);
+    const float wsum = hp * hn; /* W >= 2e-6 (h >= 1e-3, two neighbours at least) */
+    const float sc = rsqrt(ix * ix + iy * iy + a * wsum); /* a W >= 2e-36: finite */
     const int colour = (row + col) & 1;
     const size_t at = (size_t)(row + 1) * P + (col >> 1) + 1;
     __global float *plane = split + (size_t)colour * plane_size + at;
@@ -169,7 +216,8 @@ __kernel void fm_hs_derivatives(__global const float *I0, __global const float2 
     plane[FM_HS_GX * q] = sc * ix;
     plane[FM_HS_GY * q] = sc * iy;
     plane[FM_HS_C * q] = sc * itp;
-    plane[FM_HS_INVN * q] = 1.0f / n;
+    plane[FM_HS_K * q] = hp / wsum;
+    plane[FM_HS_H * q] = hp;
 }
 
 /* The SOR update of 8 consecutive pixels of `colour` (k = 8 j .. 8 j + 7 of
@@ -190,10 +238,15 @@ inline void fm_hs_sor8(__global float *split, int P, int plane_size, float omega
     const size_t at = (size_t)(row + 1) * P + 8 * (size_t)j + 1;
     const int o = (row + colour) & 1;
     __global const float *ou = other + FM_HS_U * q + at, *ov = other + FM_HS_V * q + at;
-    const float8 su = vload8(0, ou + o - 1) + vload8(0, ou + o) + vload8(0, ou - P) + vload8(0, ou + P);
-    const float8 sv = vload8(0, ov + o - 1) + vload8(0, ov + o) + vload8(0, ov - P) + vload8(0, ov + P);
-    const float8 invn = vload8(0, own + FM_HS_INVN * q + at);
-    const float8 ub = su * invn, vb = sv * invn;
+    __global const float *oh = other + FM_HS_H * q + at;
+    const float8 hl = vload8(0, oh + o - 1), hr = vload8(0, oh + o), hu = vload8(0, oh - P),
+                 hd = vload8(0, oh + P);
+    const float8 su = hl * vload8(0, ou + o - 1) + hr * vload8(0, ou + o) +
+                      hu * vload8(0, ou - P) + hd * vload8(0, ou + P);
+    const float8 sv = hl * vload8(0, ov + o - 1) + hr * vload8(0, ov + o) +
+                      hu * vload8(0, ov - P) + hd * vload8(0, ov + P);
+    const float8 k = vload8(0, own + FM_HS_K * q + at);
+    const float8 ub = su * k, vb = sv * k;
     const float8 gx = vload8(0, own + FM_HS_GX * q + at), gy = vload8(0, own + FM_HS_GY * q + at);
     const float8 e = gx * ub + gy * vb + vload8(0, own + FM_HS_C * q + at);
     __global float *pu = own + FM_HS_U * q + at, *pv = own + FM_HS_V * q + at;
@@ -249,60 +302,67 @@ __kernel void fm_hs_merge(__global const float *split, int P, int plane_size,
  * median of the last 3 is left. Min/max only (for 25 values, 165
  * compare-exchanges and a median of 3). The function is stamped out per N so
  * that every loop bound is a literal and the loops unroll into straight-line
- * code on registers; 16 lanes, i.e. 16 pixels at once (one AVX-512 register).
- * v is overwritten. */
+ * code on registers; 16 lanes, i.e. 16 pixels at once (one AVX-512 register,
+ * two AVX2 ones). v is overwritten; the median goes to *med.
+ * No float16 crosses a call (common.cl): results through pointers, min and
+ * max as the ternary operator (y < x ? y : x is OpenCL's min(x, y) for
+ * non-NaN values; Horn-Schunck flow is finite). */
+#define FM_MIN16(x, y) ((y) < (x) ? (y) : (x))
+#define FM_MAX16(x, y) ((x) < (y) ? (y) : (x))
 #define FM_HS_DEFINE_MEDIAN(N)                                                     \
-    inline float16 fm_hs_median_##N(float16 *v)                                     \
+    inline void fm_hs_median_##N(float16 *v, float16 *med)                          \
     {                                                                               \
         const int top = (N - 1) / 2 + 1; /* the buffer is v[r..top] */             \
         _Pragma("unroll") for (int r = 0; r < N - top - 1; ++r) {                   \
             _Pragma("unroll") for (int j = 1; j <= top; ++j) if (j > r) {           \
                 const float16 x = v[r], y = v[j]; /* the minimum to v[r] */         \
-                v[r] = min(x, y);                                                   \
-                v[j] = max(x, y);                                                   \
+                v[r] = FM_MIN16(x, y);                                              \
+                v[j] = FM_MAX16(x, y);                                              \
             }                                                                       \
             _Pragma("unroll") for (int j = 1; j < top; ++j) if (j > r) {            \
                 const float16 x = v[j], y = v[top]; /* the maximum to v[top] */     \
-                v[j] = min(x, y);                                                   \
-                v[top] = max(x, y);                                                 \
+                v[j] = FM_MIN16(x, y);                                              \
+                v[top] = FM_MAX16(x, y);                                            \
             }                                                                       \
             v[top] = v[top + 1 + r]; /* drop v[r] and v[top]; the next joins */     \
         }                                                                           \
         const int r = N - top - 1; /* the median of v[r], v[r + 1], v[top] */      \
-        const float16 lo = min(v[r], v[r + 1]), hi = max(v[r], v[r + 1]);           \
-        return max(lo, min(hi, v[r + 2]));                                          \
+        const float16 lo = FM_MIN16(v[r], v[r + 1]), hi = FM_MAX16(v[r], v[r + 1]); \
+        *med = FM_MAX16(lo, FM_MIN16(hi, v[r + 2]));                                \
     }
 FM_HS_DEFINE_MEDIAN(9)
 FM_HS_DEFINE_MEDIAN(25)
 
 /* Component `comp` (0 = u, 1 = v) of the flow at row y, columns c .. c + 15,
- * clamped to the image unless `fast` (all sixteen inside). */
-inline float16 fm_hs_row16(__global const float *flow, int w, int y, int c, int comp, int fast)
+ * clamped to the image unless `fast` (all sixteen inside), to *out. */
+inline void fm_hs_row16(__global const float *flow, int w, int y, int c, int comp, int fast,
+                        float16 *out)
 {
     __global const float *line = flow + 2 * (size_t)y * w;
     if (fast) {
-        const float16 a = vload16(0, line + 2 * c), b = vload16(0, line + 2 * c + 16);
-        return comp ? (float16)(a.odd, b.odd) : (float16)(a.even, b.even);
+        const float16 a = FM_VLOAD16(line + 2 * c), b = FM_VLOAD16(line + 2 * c + 16);
+        *out = comp ? (float16)(a.odd, b.odd) : (float16)(a.even, b.even);
+        return;
     }
     float t[16];
     for (int l = 0; l < 16; ++l)
         t[l] = line[2 * clamp(c + l, 0, w - 1) + comp];
-    return vload16(0, t);
+    *out = FM_VLOAD16(t);
 }
 
 /* The S x S median (S = 3 or 5) of one flow component at columns c .. c + 15
- * of `row`, edge-replicated. */
+ * of `row`, edge-replicated, to *med. */
 #define FM_HS_DEFINE_MEDIAN_COMP(S, N)                                                  \
-    inline float16 fm_hs_median_comp##S(__global const float *flow, int w, int h, int row, \
-                                        int c, int comp, int fast)                        \
+    inline void fm_hs_median_comp##S(__global const float *flow, int w, int h, int row,  \
+                                     int c, int comp, int fast, float16 *med)             \
     {                                                                                    \
         float16 v[N];                                                                    \
         _Pragma("unroll") for (int dy = 0; dy < S; ++dy) {                               \
             const int y = clamp(row + dy - S / 2, 0, h - 1);                             \
             _Pragma("unroll") for (int dx = 0; dx < S; ++dx)                             \
-                v[S * dy + dx] = fm_hs_row16(flow, w, y, c + dx - S / 2, comp, fast);    \
+                fm_hs_row16(flow, w, y, c + dx - S / 2, comp, fast, &v[S * dy + dx]);    \
         }                                                                                \
-        return fm_hs_median_##N(v);                                                      \
+        fm_hs_median_##N(v, med);                                                        \
     }
 FM_HS_DEFINE_MEDIAN_COMP(3, 9)
 FM_HS_DEFINE_MEDIAN_COMP(5, 25)
@@ -321,22 +381,24 @@ __kernel void fm_hs_median(__global const float2 *src, __global float2 *dst, int
     const int fast = c >= r && c + 15 + r <= w - 1;
     float16 mu, mv;
     if (size == 3) {
-        mu = fm_hs_median_comp3(f, w, h, row, c, 0, fast);
-        mv = fm_hs_median_comp3(f, w, h, row, c, 1, fast);
+        fm_hs_median_comp3(f, w, h, row, c, 0, fast, &mu);
+        fm_hs_median_comp3(f, w, h, row, c, 1, fast, &mv);
     } else {
-        mu = fm_hs_median_comp5(f, w, h, row, c, 0, fast);
-        mv = fm_hs_median_comp5(f, w, h, row, c, 1, fast);
+        fm_hs_median_comp5(f, w, h, row, c, 0, fast, &mu);
+        fm_hs_median_comp5(f, w, h, row, c, 1, fast, &mv);
     }
     __global float *out = (__global float *)(dst + (size_t)row * w + c);
-    if (c + 15 < w) { /* interleave back to (u, v) pairs */
-        const uint16 zip = (uint16)(0, 8, 1, 9, 2, 10, 3, 11, 4, 12, 5, 13, 6, 14, 7, 15);
-        vstore16(shuffle2(mu.lo, mv.lo, zip), 0, out);
-        vstore16(shuffle2(mu.hi, mv.hi, zip), 0, out + 16);
+    if (c + 15 < w) { /* interleave back to (u, v) pairs, 8 floats per store */
+        const uint8 lo = (uint8)(0, 8, 1, 9, 2, 10, 3, 11), hi = lo + 4u;
+        vstore8(shuffle2(mu.lo, mv.lo, lo), 0, out);
+        vstore8(shuffle2(mu.lo, mv.lo, hi), 0, out + 8);
+        vstore8(shuffle2(mu.hi, mv.hi, lo), 0, out + 16);
+        vstore8(shuffle2(mu.hi, mv.hi, hi), 0, out + 24);
         return;
     }
     float us[16], vs[16];
-    vstore16(mu, 0, us);
-    vstore16(mv, 0, vs);
+    FM_VSTORE16(mu, us);
+    FM_VSTORE16(mv, vs);
     for (int l = 0; l < w - c; ++l) {
         out[2 * l] = us[l];
         out[2 * l + 1] = vs[l];

@@ -59,7 +59,7 @@ inline void fm_moments_row(__global const float *flow, __global const uchar *mas
         float8 su0 = 0.f, su1 = 0.f, su2 = 0.f, su3 = 0.f;
         float8 sv0 = 0.f, sv1 = 0.f, sv2 = 0.f, sv3 = 0.f;
         for (int col = c0; col < c1; col += 8) {
-            const float16 f = vload16(0, frow + 2 * col);
+            const float16 f = FM_VLOAD16(frow + 2 * col);
             int8 ok = (as_int8(as_uint8(f.even) & 0x7fffffffu) <= (int)FM_LIMIT_BITS) &
                       (as_int8(as_uint8(f.odd) & 0x7fffffffu) <= (int)FM_LIMIT_BITS);
             if (has_mask)

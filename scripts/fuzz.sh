@@ -10,7 +10,12 @@
 #    corpus is replayed once with LeakSanitizer on (lsan.supp).
 # 2. fuzz_io (tests/fuzz/fuzz_io.py, atheris): the file readers of
 #    python/flowmotion/io.py, SECONDS long, in a venv with numpy, atheris
-#    and pillow (so that pillow's path is fuzzed too).
+#    and imagecodecs (the PNG codec of io.py, so that its path is fuzzed too).
+# 3. fuzz_py (tests/fuzz/fuzz_py.py, atheris; the engine is
+#    tests/fuzz/pyapi.py): the Python API from two threads (shapes, dtypes,
+#    strides, cameras, options, lifetimes), SECONDS long, in the same venv
+#    with this tree's flowmotion installed (pip, rebuilt when the sources
+#    change). Seeds: pyapi.py --write-seeds.
 # Seeds: tests/fuzz/corpus/{api,io} (tests/fuzz/make_corpus.py writes them)
 # and tests/fuzz/regressions/{api,io} (inputs that once failed). New inputs
 # go to FM_FUZZ_BUILD/corpus-*, crashes to FM_FUZZ_BUILD/artifacts/ (the
@@ -86,7 +91,7 @@ echo "fuzz: fuzz_api leak replay: $(ls "$build/corpus-api" | wc -l) corpus input
 # -- 2. the file readers -----------------------------------------------------
 venv=$build/venv
 [ -x "$venv/bin/python" ] || "$py" -m venv "$venv"
-"$venv/bin/python" -m pip install -q numpy atheris pillow
+"$venv/bin/python" -m pip install -q numpy atheris imagecodecs pillow
 mkdir -p "$build/corpus-io"
 echo "== fuzz: fuzz_io for $secs s"
 if ! "$venv/bin/python" "$root/tests/fuzz/fuzz_io.py" -max_total_time="$secs" -max_len=8192 \
@@ -98,5 +103,27 @@ if ! "$venv/bin/python" "$root/tests/fuzz/fuzz_io.py" -max_total_time="$secs" -m
   status=1
 fi
 summary fuzz_io "$build/fuzz_io.log"
+
+# -- 3. the Python API ---------------------------------------------------------
+stamp=$(cd "$root" && find python libflowmotion kernels CMakeLists.txt pyproject.toml -type f \
+          ! -name '*.pyc' -print0 | sort -z | xargs -0 sha256sum | sha256sum | cut -c1-16)
+if [ "$(cat "$venv/.flowmotion-stamp" 2>/dev/null)" != "$stamp" ]; then
+  echo "== fuzz: installing this tree's flowmotion into $venv"
+  "$venv/bin/python" -m pip install -q "$root"
+  echo "$stamp" >"$venv/.flowmotion-stamp"
+fi
+mkdir -p "$build/corpus-py"
+"$venv/bin/python" "$root/tests/fuzz/pyapi.py" --write-seeds "$build/seeds-py" --cases 48
+echo "== fuzz: fuzz_py for $secs s"
+if ! "$venv/bin/python" "$root/tests/fuzz/fuzz_py.py" -max_total_time="$secs" -max_len=1024 \
+     -timeout=120 -rss_limit_mb=4096 -print_final_stats=1 -artifact_prefix="$build/artifacts/" \
+     "$build/corpus-py" "$build/seeds-py" $(seeds "$root/tests/fuzz/regressions/py") \
+     >"$build/fuzz_py.log" 2>&1; then
+  echo "fuzz: fuzz_py FAILED (log $build/fuzz_py.log):" >&2
+  grep -B2 -A25 -E 'Uncaught Python exception|ERROR: ' "$build/fuzz_py.log" | head -40 >&2
+  status=1
+fi
+grep 'known finding' "$build/fuzz_py.log" | sort -u || true
+summary fuzz_py "$build/fuzz_py.log"
 echo "== fuzz: done in $(( $(date +%s) - t0 )) s"
 exit $status

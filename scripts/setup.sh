@@ -35,7 +35,9 @@ if [ ! -x .venv/bin/python ]; then
   "$py" -m venv .venv
 fi
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null
-.venv/bin/python -m pip install -q numpy cffi pytest
+# the package's dependencies (pyproject.toml): imagecodecs (PNG, 16-bit TIFF), pillow (JPEG,
+# TIFF, BMP, WebP, ...), PyYAML (calibration files), tqdm (progress bar); and pytest
+.venv/bin/python -m pip install -q numpy cffi imagecodecs pillow pyyaml tqdm pytest
 
 echo "== building the C library and tests (build/)"
 cmake -S . -B build -DCMAKE_BUILD_TYPE=RelWithDebInfo >/dev/null
@@ -53,8 +55,10 @@ case "$what" in
     exec .venv/bin/python -m flowmotion.demo "$@" ;;
   test)
     # optional dependencies, so that their tests run instead of skipping
-    echo "== optional test dependencies (pillow, matplotlib, tqdm, dask[distributed], pandas)"
-    .venv/bin/python -m pip install -q pillow matplotlib tqdm "dask[distributed]" pandas
+    # (opencv-python-headless: OpenCV's distortion model, the reference of test_camera.py)
+    echo "== optional test dependencies (matplotlib, av, dask[distributed], pandas, evo, scikit-image, opencv-python-headless)"
+    .venv/bin/python -m pip install -q matplotlib av "dask[distributed]" pandas evo scikit-image \
+      opencv-python-headless
     echo "== C tests (ctest)"
     (cd build && ctest --output-on-failure)
     echo "== Python tests (pytest)"

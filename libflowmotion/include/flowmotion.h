@@ -39,11 +39,46 @@
  *   Every object is created by fm_*_create and released by the matching
  *   fm_*_destroy, which accepts NULL. Input arrays are only read during the
  *   call that receives them; nothing is retained.
+ *   Contexts are reference counted: fm_context_create returns the caller's
+ *   reference, every plan and flow plan takes one of its own, and
+ *   fm_context_destroy releases the caller's. The OpenCL context and program
+ *   are freed when the last reference goes, so a context may be destroyed
+ *   while its plans live: they keep working, and the last plan's destroy
+ *   frees the context. After fm_context_destroy the caller must not pass that
+ *   context to any function (its pointer is no longer the caller's). The
+ *   counts are atomic (C11): plans of one context may be created and
+ *   destroyed from any threads, concurrently with fm_context_destroy.
  *   A context may be shared by any number of plans, and plans of one context
  *   may be executed concurrently from different threads (each plan owns its
  *   command queue, kernels and buffers). A single plan must not be used by
- *   two threads at the same time. Creating and destroying plans of a shared
- *   context from several threads is safe. fm_last_error() is per thread.
+ *   two threads at the same time, nor destroyed while a call on it runs.
+ *   fm_last_error() is per thread.
+ *
+ * FORK
+ *   PoCL's worker threads do not survive fork(): in a child of a process in
+ *   which the library had already made an OpenCL call (any fm_context_create
+ *   or fm_list_devices), OpenCL would wait for them forever. The library
+ *   detects this (pthread_atfork): there fm_context_create, fm_list_devices,
+ *   fm_plan_create, fm_flow_plan_create and every execute call return
+ *   FM_ERR_FORKED at once, and the destroy functions free host memory only.
+ *   A child forked before the library's first OpenCL call works normally.
+ *   Start worker processes with a spawn (fork + exec) start method instead.
+ *
+ * ENVIRONMENT
+ *   Before its first OpenCL call a process checks the PoCL variables that
+ *   would crash or abort PoCL: POCL_MAX_PTHREAD_COUNT and
+ *   POCL_PTHREAD_MIN_THREADS must be whole numbers from 1 to 4096 (and
+ *   within RLIMIT_NPROC), POCL_MAX_WORK_GROUP_SIZE from 1 to 2^31 - 1,
+ *   POCL_KERNEL_CACHE 0 or 1; otherwise FM_ERR_INVALID_ARGUMENT names the
+ *   variable. It also checks the directory of PoCL's kernel cache
+ *   (POCL_CACHE_DIR, else $XDG_CACHE_HOME/pocl/kcache, else
+ *   $HOME/.cache/pocl/kcache, else /tmp/pocl/kcache): if it cannot be
+ *   created or written, or has less than 32 MiB free, the library prints one
+ *   warning line on stderr and sets POCL_CACHE_DIR (setenv, once, before any
+ *   OpenCL call) to a private per-user directory flowmotion-pocl-cache-<uid>
+ *   under $TMPDIR, /tmp or /var/tmp; if none is usable it fails with
+ *   FM_ERR_INVALID_ARGUMENT naming each directory and why. Messages of
+ *   failed kernel builds and of missing devices name the cache directory.
  */
 #ifndef FLOWMOTION_H
 #define FLOWMOTION_H
@@ -63,15 +98,23 @@ extern "C" {
 #define FM_API
 #endif
 
+/* The version of this header: the one place it is written (CMakeLists.txt and
+ * pyproject.toml read these three lines). */
 #define FM_VERSION_MAJOR 0
-#define FM_VERSION_MINOR 1
+#define FM_VERSION_MINOR 2
 #define FM_VERSION_PATCH 0
+
+/* The version of the library that is linked, "MAJOR.MINOR.PATCH" (compare with
+ * FM_VERSION_* of the header a program was compiled with). A static string,
+ * never NULL; any thread, at any time (no OpenCL call). */
+FM_API const char *fm_version(void);
 
 /* Status codes. The values are part of the ABI and never change. */
 typedef enum fm_status {
     FM_OK = 0,
     FM_ERR_NULL_ARGUMENT = 1,      /* a required pointer was NULL */
-    FM_ERR_INVALID_ARGUMENT = 2,   /* a size, camera or option out of range */
+    FM_ERR_INVALID_ARGUMENT = 2,   /* a size, stride, camera or option out of range, or a
+                                      PoCL environment variable (see ENVIRONMENT) */
     FM_ERR_SHAPE_MISMATCH = 3,     /* an array does not match the plan */
     FM_ERR_NO_VALID_PIXELS = 4,    /* every pixel was masked or invalid */
     FM_ERR_DEGENERATE = 5,         /* the data cannot determine the motion */
@@ -83,7 +126,9 @@ typedef enum fm_status {
     FM_ERR_LAPACK = 11,            /* a LAPACKE routine reported failure */
     FM_ERR_UNKNOWN_METHOD = 12,    /* method id or name not known */
     FM_ERR_DEVICE_UNSUPPORTED = 13,/* device lacks a required feature (cl_khr_fp64) */
-    FM_ERR_TOO_FEW_CONSTRAINTS = 14/* fewer valid constraints than the method needs */
+    FM_ERR_TOO_FEW_CONSTRAINTS = 14,/* fewer valid constraints than the method needs */
+    FM_ERR_FORKED = 15             /* the process was forked after the library had
+                                      initialised OpenCL in the parent (see FORK) */
 } fm_status;
 
 /* A short constant English description of a status; never NULL. */
@@ -132,7 +177,19 @@ typedef enum fm_method {
     FM_METHOD_SUBSPACE_WHITENED = 13,
     /* [EB] section 2.7: T = cos(phi) v1 + sin(phi) v2 (eq. 16), phi by a
      * 1-D search of the flow residual, with eigenvector swapping (4.1). */
-    FM_METHOD_SUBSPACE_OPTIMIZED = 14
+    FM_METHOD_SUBSPACE_OPTIMIZED = 14,
+    /* The recommended default: least median of squares over tiles, Tukey
+     * IRLS, then a choice among no motion / rotation / translation /
+     * general motion by a penalised robust cost (GRIC-like), refinement of
+     * the chosen model by [BH]'s ML_2 norm on the Tukey weights, and the
+     * other solutions that fit about as well in `alternatives` (flagged
+     * FM_FLAG_AMBIGUOUS when the data cannot tell them apart). The result's
+     * `model` says which model was chosen; for "none" (including zero flow)
+     * T and Omega are 0 and no flag is set. Robust by construction:
+     * fm_plan_estimate_robust accepts it with FM_ROBUST_TUKEY or
+     * FM_ROBUST_NONE (both the same) and returns its weights. See README,
+     * "auto". */
+    FM_METHOD_AUTO = 20
 } fm_method;
 
 /* Parse a method name ("bh-translation", ...). Returns FM_ERR_UNKNOWN_METHOD
@@ -142,7 +199,15 @@ FM_API fm_status fm_method_from_name(const char *name, fm_method *out);
 FM_API const char *fm_method_name(fm_method method);
 
 /* Pinhole intrinsics in pixels; fx and fy must be finite and positive,
- * cx and cy finite. */
+ * cx and cy finite. fm_plan_create also refuses (FM_ERR_INVALID_ARGUMENT)
+ * a camera whose image, of the plan's size, the float32 kernels cannot
+ * represent: normalised coordinates |x| = |col - cx| / fx or |y| =
+ * |row - cy| / fy above 1024 at a corner (a field of view past 179.9
+ * degrees), or viewing directions spanning less than 2^-10 rad (0.056
+ * degrees) from the image's central direction (a field of view below 0.11
+ * degrees). See FM_CAMERA_* and README ("Valid cameras"). */
+#define FM_CAMERA_MAX_NORMALISED 1024.0
+#define FM_CAMERA_MIN_SPREAD_RAD 9.765625e-4 /* 2^-10 */
 typedef struct fm_camera {
     double fx, fy, cx, cy;
 } fm_camera;
@@ -162,7 +227,9 @@ typedef struct fm_options {
                                estimated from the data */
     uint64_t seed;          /* subspace-dithered: seed of the dithering noise */
     int32_t max_iterations; /* iterative methods (default 100) */
-    int32_t reserved;       /* must be 0 */
+    int32_t pixel_check;    /* subspace methods: 1 (default) = compare the estimate with
+                               the pixel-level ML_2 fit refined from it (fm_motion's
+                               pixel_check, FM_FLAG_INCONSISTENT); 0 = skip it (faster) */
 } fm_options;
 
 FM_API void fm_options_init(fm_options *options);
@@ -179,6 +246,39 @@ FM_API void fm_options_init(fm_options *options);
                                         along A T is not clearly above the residual across
                                         it (see translation_evidence): the flow is (close
                                         to) a pure rotation and T is not determined */
+#define FM_FLAG_INCONSISTENT   0x80u /* subspace methods: the pixel-level ML_2 fit near this
+                                        T rejects it (pixel_check above 18.42, p < 1e-4): the
+                                        constraint estimate is not what the pixels say (e.g.
+                                        smooth, correlated flow errors); that fit is
+                                        alternatives[0] */
+
+/* Motion models: what a result assumes moves ([BH] sections 3-5). Every method
+ * reports one: the pure-translation methods FM_MODEL_TRANSLATION, bh-rotation
+ * FM_MODEL_ROTATION, the others FM_MODEL_GENERAL. */
+typedef enum fm_model {
+    FM_MODEL_NONE = 0,        /* no motion: the flow is zero within its noise */
+    FM_MODEL_ROTATION = 1,    /* rotation only (T undetermined, reported as 0) */
+    FM_MODEL_TRANSLATION = 2, /* translation only (Omega = 0) */
+    FM_MODEL_GENERAL = 3      /* translation and rotation */
+} fm_model;
+
+/* "none", "rotation", "translation", "general"; NULL for other values. */
+FM_API const char *fm_model_name(fm_model model);
+
+/* Another solution that fits the flow about as well as the reported one
+ * (a planar scene's twin, the other model of a lateral translation /
+ * rotation confusion). Fields as in fm_motion. */
+#define FM_MAX_ALTERNATIVES 4
+typedef struct fm_alternative {
+    fm_model model;
+    int32_t reserved;
+    double T[3], omega[3];
+    double cov[25];
+    double tangent[6];
+    double residual;         /* mean squared ML_2 residual (normalised units) */
+    double delta;            /* (E_alt - E_best) / (kappa sigma^2): how much worse it fits,
+                                in units of the noise variance (0 = as well) */
+} fm_alternative;
 
 /* The result of one estimate. All quantities in normalised units. */
 typedef struct fm_motion {
@@ -198,7 +298,29 @@ typedef struct fm_motion {
                                     the rms residual across it; below 2 sets
                                     FM_FLAG_WEAK_TRANSLATION (0 if not computed) */
     int32_t iterations;      /* objective evaluations of an iterative method */
+    fm_model model;          /* the motion model the result belongs to (fm_model_name) */
+    /* ---- how far to trust it (first-order perturbation of the method's own
+     * equations; see "Covariance" in the README) ---- */
+    double cov[25];          /* 5 x 5 row-major covariance of (t1, t2, Omega_x, Omega_y,
+                                Omega_z): t1, t2 are the tangent-plane coordinates of T in
+                                radians along tangent[0..2] and tangent[3..5]; Omega in
+                                rad/frame. Rows and columns of what the model does not
+                                estimate are 0 (rotation: t1, t2; translation: Omega). */
+    double tangent[6];       /* e1, e2 of the tangent plane of T: a = the coordinate axis of
+                                T's smallest |component|, e1 = unit(T x a), e2 = T x e1 */
+    double T_sigma_deg;      /* sqrt(cov[0] + cov[6]) in degrees: the rms angular error of T
+                                (0 when T is not estimated) */
+    double sigma_px;         /* flow noise (pixels, per component) from the residuals */
+    double kappa;            /* variance inflation for correlated residuals (1 = independent
+                                pixels), already included in cov */
+    double pixel_check;      /* subspace methods: d^T (C + C_px)^-1 d, d the tangent-plane
+                                difference between T and the ML_2 fit refined from it on the
+                                same pixels, C and C_px their T covariances: chi-square with
+                                2 degrees of freedom if both estimate the same T (0 when not
+                                computed); see FM_FLAG_INCONSISTENT */
+    int32_t n_alternatives;  /* entries of alternatives[] in use */
     int32_t reserved;
+    fm_alternative alternatives[FM_MAX_ALTERNATIVES]; /* other solutions, best first */
 } fm_motion;
 
 /* Raw sums of one pass, for advanced use and testing. Sums run over valid
@@ -228,15 +350,15 @@ FM_API void fm_context_destroy(fm_context *context);
 FM_API const char *fm_context_device_name(const fm_context *context);
 
 /* Enumerate the OpenCL devices as one text line each ("index: platform /
- * device [type]") into buf (always NUL-terminated when size > 0). Returns
- * FM_ERR_NO_PLATFORM if there is none. */
+ * device [type]") into buf (always NUL-terminated when size > 0; lines
+ * that do not fit are cut). Returns FM_ERR_NO_PLATFORM if there is none. */
 FM_API fm_status fm_list_devices(char *buf, size_t size);
 
-/* Create a plan for fields of width x height pixels (both >= 3, at most
- * 2^31 pixels) seen by
- * `camera`. options may be NULL (defaults). The plan allocates its device
- * buffers once; executing it allocates nothing. The plan keeps a reference
- * to context, which must outlive it. */
+/* Create a plan for fields of width x height pixels (both >= 3, fewer than
+ * 2^31 pixels) seen by `camera`. options may be NULL (defaults). The plan
+ * allocates its device buffers once; executing it allocates nothing. The
+ * plan holds a reference to context (see OWNERSHIP AND THREADS): the context
+ * may be destroyed before the plan. */
 FM_API fm_status fm_plan_create(fm_context *context, int32_t width, int32_t height,
                                 const fm_camera *camera, const fm_options *options,
                                 fm_plan **out);
@@ -255,20 +377,30 @@ FM_API fm_status fm_plan_estimate(fm_plan *plan, fm_method method, const float *
  * from the one-pass moments (bh-translation, -wz, -uv, bh-rotation,
  * bh-general) reduce a whole chunk of fields in one kernel launch. On an
  * error at field i the fields before it are complete in out, *done (if not
- * NULL) is i, and the message names the field. */
+ * NULL) is i, and the message names the field. A block that cannot exist
+ * in memory ((count - 1) * stride + height*width*2 floats, or the same for
+ * the masks, or count results, larger than PTRDIFF_MAX bytes or past the
+ * end of the address space) is FM_ERR_INVALID_ARGUMENT before anything is
+ * read. */
 FM_API fm_status fm_plan_estimate_batch(fm_plan *plan, fm_method method, const float *flows,
                                         size_t count, size_t stride, const uint8_t *masks,
                                         size_t mask_stride, fm_motion *out, size_t *done);
 
 /* Robust estimation against independently moving objects and gross flow
- * errors, for the general-motion methods (bh-general, bh-ml2, subspace-*):
- * a least-median-of-squares start over image tiles, then iteratively
- * reweighted least squares with the M-estimator `loss` and the scale
- * 1.4826 * median |residual| (residual = flow error perpendicular to A T);
- * bh-general uses the final weights directly, the other methods run on the
- * pixels of weight >= 0.5. weights (NULL or height*width floats) receives
- * each pixel's final weight in [0, 1] (0 for invalid pixels). The first
- * robust call on a plan allocates its buffers (two float images). */
+ * errors, for every method: a least-median-of-squares start over image
+ * tiles, then iteratively reweighted least squares with the M-estimator
+ * `loss` and the scale 1.4826 * median |residual|, in the method's motion
+ * model (the residual is the flow error perpendicular to A T for general
+ * motion and, with Omega = 0, for the translation methods bh-translation,
+ * -wz, -uv and bh-lagrange; the flow error |u - B Omega| for bh-rotation).
+ * Cauchy and Huber follow a Tukey pass: the pixels Tukey rejects stay
+ * rejected (a redescending start; Huber's weights never reach zero).
+ * bh-general, bh-translation and bh-rotation use the final weights
+ * directly, the other methods run on the pixels of weight >= 0.5.
+ * FM_METHOD_AUTO takes FM_ROBUST_TUKEY or FM_ROBUST_NONE (it is robust
+ * either way). weights (NULL or height*width floats) receives each pixel's
+ * final weight in [0, 1] (0 for invalid pixels). The first robust call on a
+ * plan allocates its buffers (two float images). */
 typedef enum fm_robust {
     FM_ROBUST_NONE = 0,
     FM_ROBUST_CAUCHY = 1,
@@ -301,19 +433,32 @@ FM_API fm_status fm_plan_moments(fm_plan *plan, const float *flow, const uint8_t
 
 /* ---- optical flow from two frames: coarse-to-fine Horn & Schunck --------
  * Horn & Schunck, "Determining Optical Flow" (1981; [EB] reference 5): the
- * flow minimising the squared brightness-constancy error plus alpha^2 times
- * the squared flow gradient, on a Gaussian pyramid (factor 2), coarse to
- * fine, with frame1 warped by the current flow before each linearisation,
- * red-black SOR for the per-level equations and a median filter of the
- * flow after each warp. Everything runs on the context's device: one upload
- * of the two frames and one download of the flow per call.
+ * flow minimising the brightness-constancy error plus alpha^2 times the
+ * flow gradient, on a Gaussian pyramid (factor 2), coarse to fine, with
+ * frame1 warped by the current flow before each linearisation, red-black
+ * SOR for the per-level equations and a median filter of the flow after
+ * each warp. By default both terms use the Charbonnier penalty (a robust
+ * square: data_eps, smooth_eps; 0 = Horn & Schunck's square), which keeps
+ * flow edges at motion boundaries and discounts occluded pixels;
+ * kernels/hs.cl has the equations. Everything runs on the context's device:
+ * one upload of the two frames and one download of the flow per call.
  *
  * Frames are float32 grey, row-major height x width, of any intensity
  * scale: both are mapped to [0, 1] by their joint minimum and maximum, and
- * alpha refers to that range. The result is the flow of frame0's pixels
- * towards frame1 (frame0(x) ~ frame1(x + flow(x))), float32 height x width x
- * 2 in the library's convention (u right, v down, pixels per frame), ready
- * for fm_plan_estimate.
+ * alpha and data_eps refer to that range. The result is the flow of
+ * frame0's pixels towards frame1 (frame0(x) ~ frame1(x + flow(x))), float32
+ * height x width x 2 in the library's convention (u right, v down, pixels
+ * per frame), ready for fm_plan_estimate.
+ *
+ * Pyramid depth. levels = 0 (the default) chooses it from the frame size:
+ * the deepest pyramid whose every level is at least 8 pixels on its smaller
+ * side (each level halves the one above, rounding up), so the coarsest
+ * level is 8..14 pixels on its smaller side (e.g. 6 levels for 320 x 240,
+ * 7 for 741 x 500). A level follows displacements of up to about
+ * FM_HS_REACH_PX of its own pixels, so the pyramid follows about
+ * FM_HS_REACH_PX * 2^(levels - 1) pixels of the frame, at least a quarter of
+ * the smaller side with the automatic depth; fm_flow_plan_levels tells the
+ * depth in use and fm_flow_plan_report what the last run came near to.
  *
  * A flow plan owns its command queue, kernels and buffers (allocated once by
  * fm_flow_plan_create), so the threading rule of plans applies: flow plans
@@ -321,36 +466,77 @@ FM_API fm_status fm_plan_moments(fm_plan *plan, const float *flow, const uint8_t
  * at a time. */
 typedef struct fm_hs_options {
     uint32_t struct_size; /* set by fm_hs_options_init; do not change */
-    double alpha;         /* smoothness weight (intensities in [0, 1]); > 0, default 0.15 */
-    int32_t levels;       /* pyramid levels, 1..16, default 4; fewer are used when
-                             the coarsest level would be under 8 pixels wide or high
-                             (see fm_flow_plan_levels) */
+    double alpha;         /* smoothness weight at the finest level (intensities in
+                             [0, 1]); in [1e-6, 1e6], default 0.1 */
+    int32_t levels;       /* pyramid levels: 0 = automatic (default, see above) or
+                             1..16; fewer are used when the coarsest level would be
+                             under 8 pixels wide or high (see fm_flow_plan_levels) */
     int32_t iterations;   /* red-black SOR sweeps per warp, 1..100000, default 20 */
-    int32_t warps;        /* linearisations (warps) per level, 1..1000, default 3 */
+    int32_t warps;        /* linearisations (warps) at the finest level, 1..1000,
+                             default 4; every coarser level runs twice as many
+                             (they cost a quarter or less each) */
     int32_t median;       /* window of the median filter of the flow after each
                              warp: 5 (default, 5x5), 3 (3x3) or 0 (none) */
     double omega;         /* SOR relaxation factor, in (0, 2), default 1.9 */
+    double alpha_level_factor; /* alpha at level l (0 = finest) is alpha * factor^l;
+                             in [0.25, 4], default 0.7 (1 = one alpha for all levels) */
+    double smooth_eps;    /* Charbonnier scale of |grad flow| (pixels per pixel):
+                             0 (Horn & Schunck's square) or in [1e-4, 1e4], default 0.05 */
+    double data_eps;      /* Charbonnier scale of the brightness residual (of the
+                             [0, 1] range): 0 (square) or in [1e-4, 1e4], default 0.02 */
     int32_t reserved;     /* must be 0 */
 } fm_hs_options;
 
 FM_API void fm_hs_options_init(fm_hs_options *options);
 
+/* The displacement, in pixels of the coarsest level, that a pyramid is
+ * taken to follow (measured: a 40-60 pixel translation of a natural-looking
+ * texture is followed when it is under about 4 pixels at the coarsest
+ * level, and lost in some scenes above; see the README). */
+#define FM_HS_REACH_PX 4.0
+
 typedef struct fm_flow_plan fm_flow_plan;
 
-/* Create a flow plan for frames of width x height pixels (both >= 8, at most
- * 2^31 pixels); options may be NULL (defaults). The plan keeps a reference
- * to context, which must outlive it. */
+/* Create a flow plan for frames of width x height pixels (both >= 8, fewer
+ * than 2^31 pixels); options may be NULL (defaults). The plan holds a
+ * reference to context, like a plan: the context may be destroyed first. */
 FM_API fm_status fm_flow_plan_create(fm_context *context, int32_t width, int32_t height,
                                      const fm_hs_options *options, fm_flow_plan **out);
 FM_API void fm_flow_plan_destroy(fm_flow_plan *plan);
-/* The number of pyramid levels the plan uses (<= options.levels), 0 for NULL. */
+/* The number of pyramid levels the plan uses (the automatic depth for
+ * options.levels = 0, else <= options.levels), 0 for NULL. */
 FM_API int32_t fm_flow_plan_levels(const fm_flow_plan *plan);
 
 /* Flow from frame0 to frame1 (height*width floats each, every value finite)
  * into flow_out (height*width*2 floats). FM_ERR_INVALID_ARGUMENT names the
- * first non-finite pixel. Allocates nothing. */
+ * first non-finite pixel. Allocates nothing. Also fills the plan's report
+ * (fm_flow_plan_report), with one pass over the flow on the host. */
 FM_API fm_status fm_flow_plan_run(fm_flow_plan *plan, const float *frame0, const float *frame1,
                                   float *flow_out);
+
+/* Flags of fm_flow_report. Where FM_FLOW_NEAR_REACH is set the flow may be
+ * wrong: the motion is (nearly) beyond what the pyramid follows, and a flow
+ * that lost the motion is still large there (measured: 40-60 px
+ * translations at 2-5 levels, whose flow is off by 1-54 px, all set it).
+ * Frames that do not show the same scene are not detected. */
+#define FM_FLOW_NEAR_REACH 1u /* over 1% of the pixels moved more than half the reach */
+#define FM_FLOW_FEW_LEVELS 2u /* options.levels was given and is fewer than the automatic
+                                 depth for this frame size (informational) */
+
+/* What the last successful fm_flow_plan_run found (all zero before one). */
+typedef struct fm_flow_report {
+    int32_t levels;       /* pyramid levels in use */
+    int32_t levels_auto;  /* the automatic depth for this frame size */
+    double reach;         /* FM_HS_REACH_PX * 2^(levels - 1), pixels */
+    double max_flow;      /* the largest |flow|, pixels */
+    double near_fraction; /* the share of pixels with |flow| > reach / 2 */
+    uint32_t flags;       /* FM_FLOW_* */
+    int32_t runs;         /* successful runs of the plan so far */
+} fm_flow_report;
+
+/* Copy the plan's report of its last run to *out. NULL arguments:
+ * FM_ERR_NULL_ARGUMENT. Same threading rule as fm_flow_plan_run. */
+FM_API fm_status fm_flow_plan_report(const fm_flow_plan *plan, fm_flow_report *out);
 
 #ifdef __cplusplus
 }

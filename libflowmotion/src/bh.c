@@ -1,10 +1,11 @@
 /* bh.c - the Bruss & Horn (1983) estimators solved from the moments of one
- * pass (kernels/moments.cl). */
+ * pass (kernels/moments.cl), the depth-sign orientation of T ([BH] eq. 34 /
+ * 73), and the Lagrange average of section 3.4 (a pass of its own). */
 #include <float.h>
 #include <math.h>
 #include <string.h>
 
-#include "internal.h"
+#include "passes.h"
 
 #define MO(i, j) fm__mono(i, j)
 
@@ -60,6 +61,15 @@ static void rotation_matrix(const fm_moments *m, double M[9])
     const double f = -g[MO(1, 0)];
     const double packed[6] = {a, b, c, d, e, f};
     fm__sym3_unpack(packed, M);
+}
+
+void fm__rotation_normal(const fm_moments *m, double M[9], double n[3])
+{
+    const double *fu = m->flow_u, *fv = m->flow_v;
+    rotation_matrix(m, M);
+    n[0] = fu[MO(1, 1)] + fv[MO(0, 2)] + fv[0];
+    n[1] = -(fu[MO(2, 0)] + fu[0] + fv[MO(1, 1)]);
+    n[2] = fu[MO(0, 1)] - fv[MO(1, 0)];
 }
 
 /* [BH] section 4: pure rotation. Least squares over the ML_2 norm
@@ -162,4 +172,70 @@ fm_status fm__bh_translation_uv(const fm_moments *m, fm_motion *out)
     }
     const double T[3] = {U, V, -(f * U + e * V) / c};
     return translation_common(m, T, out);
+}
+
+double fm__depth_sign_sum(const fm_moments *m, const double T[3], const double w[3])
+{
+    /* sum alpha (u - u_r) + beta (v - v_r), alpha = -U + xW, beta = -V + yW,
+     * u_r, v_r of [BH] eq. 8; the rotational part from the geometric sums */
+    const double *g = m->geom, *fu = m->flow_u, *fv = m->flow_v;
+    const double U = T[0], V = T[1], W = T[2], A = w[0], B = w[1], C = w[2];
+    const double lin = -U * fu[0] + W * fu[MO(1, 0)] - V * fv[0] + W * fv[MO(0, 1)];
+    const double rot_u = -U * (A * g[MO(1, 1)] - B * g[0] - B * g[MO(2, 0)] + C * g[MO(0, 1)]) +
+                         W * (A * g[MO(2, 1)] - B * g[MO(1, 0)] - B * g[MO(3, 0)] +
+                              C * g[MO(1, 1)]);
+    const double rot_v = -V * (A * g[0] + A * g[MO(0, 2)] - B * g[MO(1, 1)] - C * g[MO(1, 0)]) +
+                         W * (A * g[MO(0, 1)] + A * g[MO(0, 3)] - B * g[MO(1, 2)] -
+                              C * g[MO(1, 1)]);
+    return lin - rot_u - rot_v;
+}
+
+void fm__orient(const fm_moments *m, const double T[3], fm_motion *out)
+{
+    const double s = fm__depth_sign_sum(m, T, out->omega);
+    const double sg = s < 0 ? -1.0 : 1.0;
+    for (int i = 0; i < 3; ++i)
+        out->T[i] = sg * T[i];
+    if (s == 0)
+        out->flags |= FM_FLAG_SIGN_UNCERTAIN;
+    out->flags |= FM_FLAG_HAS_T;
+}
+
+/* ---- [BH] section 3.4 -------------------------------------------------- */
+fm_status fm__bh_lagrange(fm_plan *p, const fm_moments *m, fm_motion *out)
+{
+    const double a = m->G[0], b = m->G[1], c = m->G[2], d = m->G[3], e = m->G[4], f = m->G[5];
+    /* adj(G), packed 11 22 33 12 23 13 (the cofactors of eq. 57 and 60) */
+    double adj[6] = {b * c - e * e, a * c - f * f, a * b - d * d,
+                     e * f - c * d, d * f - a * e, d * e - b * f};
+    double amax = 0;
+    for (int i = 0; i < 6; ++i)
+        amax = fmax(amax, fabs(adj[i]));
+    if (!(amax > 0) || !isfinite(amax))
+        return fm__fail(FM_ERR_DEGENERATE,
+                        "adj(G) vanishes (G has rank < 2): the flow does not determine the "
+                        "translation (%lld valid pixels)", (long long)m->n_valid);
+    const double an[6] = {adj[0] / amax, adj[1] / amax, adj[2] / amax,
+                          adj[3] / amax, adj[4] / amax, adj[5] / amax};
+    double sum[FM_NLG];
+    fm_status s = fm__pass_lagrange(p, &p->field, an, sum);
+    if (s != FM_OK)
+        return s;
+    const double n = sqrt(sum[1] * sum[1] + sum[2] * sum[2] + sum[3] * sum[3]);
+    if (!(sum[0] > 0) || !(n > 0))
+        return fm__fail(FM_ERR_DEGENERATE, "no pixel gives a Lagrange solution");
+    for (int i = 0; i < 3; ++i)
+        out->T[i] = sum[i + 1] / n;
+    out->flags |= FM_FLAG_HAS_T;
+    double G[9];
+    fm__sym3_unpack(m->G, G);
+    if ((s = fm__sym3_eigen(G, out->eigenvalues, out->eigenvectors)) != FM_OK)
+        return s;
+    out->condition = fm__condition(out->eigenvalues);
+    double tgt = 0;
+    for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j)
+            tgt += out->T[i] * G[i * 3 + j] * out->T[j];
+    out->residual = fmax(tgt, 0.0) / (double)m->n_valid;
+    return FM_OK;
 }

@@ -1,27 +1,43 @@
 /* robust.c - estimation that survives independently moving objects and
- * gross flow errors.
+ * gross flow errors, for every motion model.
  *
  * 1. Initialisation by least median of squares over tiles: the field is
- *    reduced to the moments of ~256 tiles in one pass; random sets of six
- *    tiles give candidate motions by [BH] section 5 (host only: the moments
- *    of a set are sums of tile moments), and the candidate whose median
- *    tile error is smallest wins. A moving object that covers less than
- *    half of the tiles cannot win the median.
- * 2. Iteratively reweighted least squares at the pixel level: residuals r
- *    perpendicular to A T (kernels/robust.cl), scale sigma = 1.4826 * the
- *    median |r|, weights from the M-estimator's weight function, weighted
- *    moments, and [BH] section 5 again from the current T (Newton). Every
+ *    reduced to the moments of ~256 tiles in one pass; random sets of tiles
+ *    give candidate motions, solved on the host from summed tile moments
+ *    (the moments of a set are sums of tile moments), and the candidate
+ *    whose median tile error is smallest wins. A moving object that covers
+ *    less than half of the tiles cannot win the median. Candidates per model:
+ *      general motion  six tiles, [BH] section 5 (eq. 72-75);
+ *      translation     three tiles, the smallest eigenvector of their summed
+ *                      G ([BH] section 3.3, eq. 38-40);
+ *      rotation        three tiles, Omega = M^-1 n ([BH] section 4, eq. 66-70).
+ * 2. Iteratively reweighted least squares at the pixel level: residuals
+ *    (kernels/robust.cl: the flow error perpendicular to A T for the models
+ *    with a depth per pixel, Omega = 0 for translation; the flow after the
+ *    rotation, |u - B Omega|, for rotation), scale sigma = 1.4826 * the
+ *    median |r| (for the 2-D residual of rotation, median |r| / sqrt(2 ln 2),
+ *    the Rayleigh median), weights from the M-estimator's weight function,
+ *    weighted moments, and the model's solve again from the current motion
+ *    (general: Newton from the current T; translation: the smallest
+ *    eigenvector of the weighted G; rotation: the weighted eq. 70). Every
  *    pass runs on the device; the host finds the median and solves.
- * 3. Methods other than bh-general run on the pixels whose final weight is
- *    at least 0.5 (an inlier mask ANDed with the caller's mask). */
+ * 3. fm_plan_estimate_robust (estimate.c, from these pieces): bh-general, bh-translation and bh-rotation use
+ *    the final weights directly; the other methods run on the pixels whose
+ *    final weight is at least 0.5 (an inlier mask ANDed with the caller's
+ *    mask). Cauchy and Huber (whose weights never reach zero) follow a Tukey
+ *    pass: the pixels Tukey rejects stay rejected, then the loss's own IRLS
+ *    runs from the Tukey solution.
+ * auto.c uses the same pieces (fm__robust_*). This file has no public entry
+ * point and calls no estimator above it. */
+#include <float.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
 
-#include "internal.h"
+#include "passes.h"
 
 /* tuning constants for 95% efficiency under Gaussian noise */
-static double loss_constant(fm_robust loss)
+double fm__loss_constant(fm_robust loss)
 {
     switch (loss) {
     case FM_ROBUST_CAUCHY: return 2.3849;
@@ -31,128 +47,24 @@ static double loss_constant(fm_robust loss)
     }
 }
 
-static fm_status ensure_buffers(fm_plan *p)
+/* the robust pieces on the bound field with the plan's robust buffers */
+fm_status fm__weighted_moments(fm_plan *p, fm_moments *out)
 {
-    if (p->res && p->wts && p->k_residuals && p->k_weights && p->k_moments_w && p->res_host &&
-        p->sample && p->inliers)
-        return FM_OK;
-    /* a previous attempt may have failed half-way: start clean */
-    fm__robust_release(p);
-    const size_t npix = (size_t)p->width * p->height;
-    cl_int err;
-    fm_status s = FM_OK;
-    p->res = clCreateBuffer(p->ctx->cl, CL_MEM_READ_WRITE, npix * sizeof(float), NULL, &err);
-    if (err == CL_SUCCESS)
-        p->wts = clCreateBuffer(p->ctx->cl, CL_MEM_READ_WRITE, npix * sizeof(float), NULL, &err);
-    if (err != CL_SUCCESS)
-        s = fm__fail_cl(err, "allocating the robust buffers");
-    if (s == FM_OK) {
-        p->k_residuals = clCreateKernel(p->ctx->program, "fm_residuals", &err);
-        if (err == CL_SUCCESS)
-            p->k_weights = clCreateKernel(p->ctx->program, "fm_weights", &err);
-        if (err == CL_SUCCESS)
-            p->k_moments_w = clCreateKernel(p->ctx->program, "fm_moments_w", &err);
-        if (err != CL_SUCCESS)
-            s = fm__fail_cl(err, "clCreateKernel (robust)");
-    }
-    if (s == FM_OK) {
-        p->res_host = malloc(npix * sizeof(float));
-        p->sample = malloc(npix * sizeof(float));
-        p->inliers = malloc(npix);
-        if (!p->res_host || !p->sample || !p->inliers)
-            s = fm__fail(FM_ERR_OUT_OF_MEMORY, "out of host memory for robust estimation");
-    }
-    if (s != FM_OK)
-        fm__robust_release(p);
-    return s;
+    return fm__pass_weighted_moments(p, &p->field, p->wts, out);
 }
 
-void fm__robust_release(fm_plan *p)
+fm_status fm__residuals(fm_plan *p, const double T[3], const double w[3], int mode)
 {
-    if (p->res)
-        clReleaseMemObject(p->res);
-    if (p->wts)
-        clReleaseMemObject(p->wts);
-    if (p->k_residuals)
-        clReleaseKernel(p->k_residuals);
-    if (p->k_weights)
-        clReleaseKernel(p->k_weights);
-    if (p->k_moments_w)
-        clReleaseKernel(p->k_moments_w);
-    free(p->res_host);
-    free(p->sample);
-    free(p->inliers);
-    p->res = p->wts = NULL;
-    p->k_residuals = p->k_weights = p->k_moments_w = NULL;
-    p->res_host = p->sample = NULL;
-    p->inliers = NULL;
+    return fm__pass_residuals(p, &p->field, T, w, mode, p->res, p->res_host);
 }
 
-/* moments over column tiles (weighted = 0) or of the whole field weighted */
-static fm_status moments_w(fm_plan *p, int weighted, int ntx, int tile_w)
+fm_status fm__weights(fm_plan *p, int loss, double cs)
 {
-    const cl_int wflag = weighted, tw = tile_w;
-    cl_kernel k = p->k_moments_w;
-    cl_int err = fm__set_moments_args(p, k);
-    err |= clSetKernelArg(k, 10, sizeof(cl_mem), &p->wts);
-    err |= clSetKernelArg(k, 11, sizeof(cl_int), &wflag);
-    err |= clSetKernelArg(k, 12, sizeof(cl_int), &tw);
-    if (err != CL_SUCCESS)
-        return fm__fail_cl(err, "setting the weighted moments kernel's arguments");
-    const size_t global[2] = {(size_t)p->height, (size_t)ntx}, local[2] = {1, 1};
-    err = clEnqueueNDRangeKernel(p->queue, k, 2, NULL, global, local, 0, NULL, NULL);
-    if (err == CL_SUCCESS)
-        err = clEnqueueReadBuffer(p->queue, p->partial, CL_TRUE, 0,
-                                  (size_t)p->height * ntx * FM_NMOM * sizeof(double),
-                                  p->partial_host, 0, NULL, NULL);
-    if (err != CL_SUCCESS)
-        return fm__fail_cl(err, "running the weighted moments pass");
-    return FM_OK;
-}
-
-/* residuals for (T, Omega) into p->res (device) and p->res_host */
-static fm_status residuals(fm_plan *p, const double T[3], const double w[3])
-{
-    cl_uint a;
-    cl_float4 t4 = {{(cl_float)T[0], (cl_float)T[1], (cl_float)T[2], 0}};
-    cl_float4 w4 = {{(cl_float)w[0], (cl_float)w[1], (cl_float)w[2], 0}};
-    cl_int err = fm__set_common_args(p, p->k_residuals, &a);
-    err |= clSetKernelArg(p->k_residuals, a++, sizeof t4, &t4);
-    err |= clSetKernelArg(p->k_residuals, a++, sizeof w4, &w4);
-    err |= clSetKernelArg(p->k_residuals, a++, sizeof(cl_mem), &p->res);
-    const size_t global[2] = {(size_t)p->width, (size_t)p->height};
-    if (err == CL_SUCCESS)
-        err = clEnqueueNDRangeKernel(p->queue, p->k_residuals, 2, NULL, global, NULL, 0, NULL,
-                                     NULL);
-    if (err == CL_SUCCESS)
-        err = clEnqueueReadBuffer(p->queue, p->res, CL_TRUE, 0,
-                                  (size_t)p->width * p->height * sizeof(float), p->res_host, 0,
-                                  NULL, NULL);
-    if (err != CL_SUCCESS)
-        return fm__fail_cl(err, "running the residual pass");
-    return FM_OK;
-}
-
-static fm_status weights(fm_plan *p, fm_robust loss, double scale)
-{
-    const cl_int n = p->width * p->height, l = (cl_int)loss;
-    const cl_float cs = (cl_float)(loss_constant(loss) * scale);
-    cl_kernel k = p->k_weights;
-    cl_int err = clSetKernelArg(k, 0, sizeof(cl_mem), &p->res);
-    err |= clSetKernelArg(k, 1, sizeof n, &n);
-    err |= clSetKernelArg(k, 2, sizeof l, &l);
-    err |= clSetKernelArg(k, 3, sizeof cs, &cs);
-    err |= clSetKernelArg(k, 4, sizeof(cl_mem), &p->wts);
-    const size_t global = (size_t)n;
-    if (err == CL_SUCCESS)
-        err = clEnqueueNDRangeKernel(p->queue, k, 1, NULL, &global, NULL, 0, NULL, NULL);
-    if (err != CL_SUCCESS)
-        return fm__fail_cl(err, "running the weight pass");
-    return FM_OK;
+    return fm__pass_weights(p, p->res, loss, cs, p->wts);
 }
 
 /* k-th smallest of a[0..n-1] (Hoare's selection; reorders a) */
-static float select_kth(float *a, size_t n, size_t k)
+float fm__select_kth(float *a, size_t n, size_t k)
 {
     size_t lo = 0, hi = n - 1;
     while (lo < hi) {
@@ -175,8 +87,12 @@ static float select_kth(float *a, size_t n, size_t k)
     return a[k];
 }
 
-/* 1.4826 * median |r| over the valid pixels (MAD about zero) */
-static double robust_scale(fm_plan *p, size_t *nvalid)
+/* The residual scale sigma (per flow component, normalised units) from the
+ * residuals in p->res_host: 1.4826 * median |r| (the MAD about zero) for the
+ * 1-D residual across A T; for the length of the 2-D residual (mode
+ * FM_RES_FLOW) median |r| / sqrt(2 ln 2), the median of a Rayleigh
+ * distribution of scale sigma. Uses p->sample as scratch. */
+double fm__robust_scale(fm_plan *p, int mode, size_t *nvalid)
 {
     const size_t npix = (size_t)p->width * p->height;
     size_t n = 0;
@@ -185,10 +101,25 @@ static double robust_scale(fm_plan *p, size_t *nvalid)
         if (r == r)
             p->sample[n++] = fabsf(r);
     }
-    *nvalid = n;
+    if (nvalid)
+        *nvalid = n;
     if (n == 0)
         return 0;
-    return 1.4826 * select_kth(p->sample, n, n / 2);
+    const double med = fm__select_kth(p->sample, n, n / 2);
+    const double sc = (mode & FM_RES_FLOW) ? med / 1.1774100225154747 : 1.4826 * med;
+    /* On noise-free flow the residuals of the right motion are float32
+     * rounding, ~1e-7 of the flow, and their median is smaller still: a scale
+     * from them would make the rounding of the larger flows an "outlier" (the
+     * IRLS kept 19-80% of a noise-free field). The floor keeps such
+     * residuals at weight ~1 (32 ulp of the rms flow: a real flow noise this
+     * small is below what float32 flow can carry anyway). */
+    return fmax(sc, p->scale_floor);
+}
+
+void fm__set_scale_floor(fm_plan *p, const fm_moments *m)
+{
+    const double ms = m->n_valid > 0 ? (m->G[0] + m->G[1]) / (double)m->n_valid : 0;
+    p->scale_floor = ms > 0 ? 32.0 * FLT_EPSILON * sqrt(ms) : 0;
 }
 
 static uint64_t rng_next(uint64_t *s)
@@ -199,10 +130,20 @@ static uint64_t rng_next(uint64_t *s)
     return *s * 2685821657736338717ull;
 }
 
-#define FM_TILES 16 /* tiles per side */
-
-static fm_status lmeds_init(fm_plan *p, double T[3], double w[3])
+void fm__tiles_free(fm_tiles *t)
 {
+    memset(t, 0, sizeof *t); /* the arrays are the plan's */
+}
+
+/* One pass of tile moments (unweighted), prepared for the host searches,
+ * into the plan's tile scratch (FM_TILES^2 tiles at most: ntx, nty <=
+ * FM_TILES below). */
+fm_status fm__tiles_create(fm_plan *p, fm_tiles *t)
+{
+    memset(t, 0, sizeof *t);
+    fm_status s = fm__robust_prepare(p); /* the tile scratch; at once when made */
+    if (s != FM_OK)
+        return s;
     int ntx = FM_TILES;
     if ((size_t)ntx > p->max_batch)
         ntx = (int)p->max_batch;
@@ -213,183 +154,257 @@ static fm_status lmeds_init(fm_plan *p, double T[3], double w[3])
     int nty = FM_TILES < p->height ? FM_TILES : p->height;
     const int tile_h = (p->height + nty - 1) / nty;
     nty = (p->height + tile_h - 1) / tile_h;
-    fm_status s = moments_w(p, 0, ntx, tile_w);
+    const double *partials;
+    s = fm__pass_tile_moments(p, &p->field, ntx, tile_w, &partials);
     if (s != FM_OK)
         return s;
     const int nt = ntx * nty;
-    fm_moments *tm = malloc(sizeof(fm_moments) * nt);
     const size_t rs = fm__general_region_size();
-    char *prep = malloc(rs * nt);
-    double *err = malloc(sizeof(double) * nt);
-    int *usable = malloc(sizeof(int) * nt);
-    if (!tm || !prep || !err || !usable) {
-        free(tm); free(prep); free(err); free(usable);
-        return fm__fail(FM_ERR_OUT_OF_MEMORY, "out of host memory (robust tiles)");
-    }
-    int nu = 0;
+    t->tm = p->tile_tm;
+    t->prep = p->tile_prep;
+    t->err = p->tile_err;
+    t->usable = p->tile_usable;
+    t->nt = nt;
     for (int ty = 0; ty < nty; ++ty)
         for (int tx = 0; tx < ntx; ++tx) {
             double sum[FM_NMOM] = {0};
             for (int r = ty * tile_h; r < (ty + 1) * tile_h && r < p->height; ++r) {
-                const double *row = p->partial_host + ((size_t)r * ntx + tx) * FM_NMOM;
+                const double *row = partials + ((size_t)r * ntx + tx) * FM_NMOM;
                 for (int j = 0; j < FM_NMOM; ++j)
                     sum[j] += row[j];
             }
-            const int t = ty * ntx + tx;
-            fm__scale_sums(p, sum, &tm[t]);
-            fm__general_region_prepare(&tm[t], prep + rs * t);
-            if (tm[t].n_valid >= 16)
-                usable[nu++] = t;
+            const int k = ty * ntx + tx;
+            fm__scale_sums(p, sum, &t->tm[k]);
+            fm__general_region_prepare(&t->tm[k], t->prep + rs * k);
+            if (t->tm[k].n_valid >= 16)
+                t->usable[t->nu++] = k;
         }
-    double best = HUGE_VAL;
-    s = FM_OK;
-    if (nu < 6) {
-        s = fm__fail(FM_ERR_TOO_FEW_CONSTRAINTS,
-                     "robust estimation needs at least 6 tiles with 16 valid pixels, found %d", nu);
-    } else {
-        uint64_t rng = p->options.seed * 0x9E3779B97F4A7C15ull + 0x632BE59BD9B4E019ull;
-        const int hyps = 120;
-        for (int h = 0; h < hyps; ++h) {
-            fm_moments ms;
-            memset(&ms, 0, sizeof ms);
-            int pick[6];
-            for (int a = 0; a < 6; ++a) {
-                int t, dup;
-                do {
-                    t = usable[rng_next(&rng) % (uint64_t)nu];
-                    dup = 0;
-                    for (int b = 0; b < a; ++b)
-                        dup |= pick[b] == t;
-                } while (dup);
-                pick[a] = t;
-                double *dst = (double *)&ms.G, *src = (double *)&tm[t].G;
-                for (size_t j = 0; j < (sizeof ms - offsetof(fm_moments, G)) / sizeof(double); ++j)
-                    dst[j] += src[j];
-                ms.n_valid += tm[t].n_valid;
-            }
-            double Th[3], wh[3], E;
-            int ev = 0, conv = 0;
-            if (fm__general_fit(&ms, 300, NULL, 30, Th, wh, &E, &ev, &conv) != FM_OK)
-                continue;
-            for (int a = 0; a < nu; ++a) {
-                const int t = usable[a];
-                err[a] = fm__general_region_error(prep + rs * t, Th, wh) / (double)tm[t].n_valid;
-            }
-            /* median tile error (select on a copy) */
-            float *tmp = p->sample;
-            for (int a = 0; a < nu; ++a)
-                tmp[a] = (float)err[a];
-            const double med = select_kth(tmp, (size_t)nu, (size_t)nu / 2);
-            if (med < best) {
-                best = med;
-                memcpy(T, Th, sizeof Th);
-                memcpy(w, wh, sizeof wh);
-            }
-        }
-        if (!isfinite(best))
-            s = fm__fail(FM_ERR_DEGENERATE, "no candidate motion could be fitted to the tiles");
-    }
-    free(tm); free(prep); free(err); free(usable);
-    return s;
+    return FM_OK;
 }
 
-fm_status fm_plan_estimate_robust(fm_plan *p, fm_method method, const float *flow,
-                                  const uint8_t *mask, fm_robust loss, fm_motion *out,
-                                  float *weights_out)
+/* add the sums of tile moments b into a */
+static void moments_add(fm_moments *a, const fm_moments *b)
 {
-    if (!p || !flow || !out)
-        return fm__fail(FM_ERR_NULL_ARGUMENT, "fm_plan_estimate_robust: %s is NULL",
-                        !p ? "plan" : !flow ? "flow" : "out");
-    if (loss == FM_ROBUST_NONE)
-        return fm_plan_estimate(p, method, flow, mask, out);
-    if (loss != FM_ROBUST_CAUCHY && loss != FM_ROBUST_HUBER && loss != FM_ROBUST_TUKEY)
-        return fm__fail(FM_ERR_INVALID_ARGUMENT, "unknown robust loss %d", (int)loss);
-    if (!fm_method_name(method))
-        return fm__fail(FM_ERR_UNKNOWN_METHOD, "fm_plan_estimate_robust: unknown method id %d",
-                        (int)method);
-    if (method == FM_METHOD_BH_TRANSLATION || method == FM_METHOD_BH_ROTATION ||
-        method == FM_METHOD_BH_LAGRANGE || method == FM_METHOD_BH_TRANSLATION_WZ ||
-        method == FM_METHOD_BH_TRANSLATION_UV)
-        return fm__fail(FM_ERR_INVALID_ARGUMENT,
-                        "robust estimation is for the general-motion methods (bh-general, "
-                        "bh-ml2, subspace-*), not %s", fm_method_name(method));
-    memset(out, 0, sizeof *out);
-    out->method = method;
-    fm_status s = ensure_buffers(p);
-    if (s != FM_OK)
-        return s;
-    if ((s = fm__plan_bind(p, flow, mask)) != FM_OK)
-        return s;
-    fm_moments all;
-    double T[3], w[3], E = 0;
-    int evals = 0, conv = 0, it = 0;
-    s = fm__plan_run_moments(p, 1, &all);
-    if (s == FM_OK && all.n_valid == 0)
-        s = fm__fail(FM_ERR_NO_VALID_PIXELS, "no valid pixel among %d x %d", (int)p->width,
-                     (int)p->height);
-    if (s == FM_OK)
-        s = lmeds_init(p, T, w);
-    /* IRLS */
-    fm_moments mw;
-    for (it = 0; s == FM_OK && it < 30; ++it) {
-        size_t nv;
-        if ((s = residuals(p, T, w)) != FM_OK)
-            break;
-        double scale = robust_scale(p, &nv);
-        if (!(scale > 0))
-            scale = 1e-12; /* an exact fit: any non-zero residual is an outlier */
-        if ((s = weights(p, loss, scale)) != FM_OK || (s = moments_w(p, 1, 1, p->width)) != FM_OK)
-            break;
-        double sum[FM_NMOM] = {0};
-        for (int32_t r = 0; r < p->height; ++r)
-            for (int j = 0; j < FM_NMOM; ++j)
-                sum[j] += p->partial_host[(size_t)r * FM_NMOM + j];
-        fm__scale_sums(p, sum, &mw);
+    double *dst = (double *)&a->G;
+    const double *src = (const double *)&b->G;
+    for (size_t j = 0; j < (sizeof *a - offsetof(fm_moments, G)) / sizeof(double); ++j)
+        dst[j] += src[j];
+    a->n_valid += b->n_valid;
+}
+
+/* the squared 2-D flow residual of a region for rotation Omega (no
+ * translation): sum |u|^2 - 2 Omega . n + Omega^T M Omega ([BH] eq. 63, 66-68) */
+static double rotation_region_error(const fm_moments *m, const double w[3])
+{
+    double M[9], n[3];
+    fm__rotation_normal(m, M, n);
+    double wMw = 0;
+    for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j)
+            wMw += w[i] * M[i * 3 + j] * w[j];
+    return m->G[0] + m->G[1] - 2 * (w[0] * n[0] + w[1] * n[1] + w[2] * n[2]) + wMw;
+}
+
+/* Least median of squares over the tiles for one model: the candidate
+ * (T, Omega) whose median tile error (per pixel) is smallest. */
+static fm_status lmeds(fm_plan *p, const fm_tiles *t, fm_model model, double T[3], double w[3])
+{
+    const int need = model == FM_MODEL_GENERAL ? 6 : 3;
+    if (t->nu < need)
+        return fm__fail(FM_ERR_TOO_FEW_CONSTRAINTS,
+                        "robust estimation needs at least %d tiles with 16 valid pixels, "
+                        "found %d", need, t->nu);
+    const size_t rs = fm__general_region_size();
+    uint64_t rng = p->options.seed * 0x9E3779B97F4A7C15ull + 0x632BE59BD9B4E019ull +
+                   (uint64_t)model;
+    const int hyps = 120;
+    double best = HUGE_VAL;
+    for (int h = 0; h < hyps; ++h) {
+        fm_moments ms;
+        memset(&ms, 0, sizeof ms);
+        int pick[6];
+        for (int a = 0; a < need; ++a) {
+            int k, dup;
+            do {
+                k = t->usable[rng_next(&rng) % (uint64_t)t->nu];
+                dup = 0;
+                for (int b = 0; b < a; ++b)
+                    dup |= pick[b] == k;
+            } while (dup);
+            pick[a] = k;
+            moments_add(&ms, &t->tm[k]);
+        }
+        double Th[3] = {0, 0, 0}, wh[3] = {0, 0, 0};
+        if (model == FM_MODEL_GENERAL) {
+            double E;
+            int ev = 0, conv = 0;
+            if (fm__general_fit(&ms, 300, NULL, 30, p->lattice, Th, wh, &E, &ev, &conv) != FM_OK)
+                continue;
+        } else if (model == FM_MODEL_TRANSLATION) {
+            double G[9], vals[3], vecs[9];
+            fm__sym3_unpack(ms.G, G);
+            if (fm__sym3_eigen(G, vals, vecs) != FM_OK || !(vals[1] > vals[0]))
+                continue;
+            Th[0] = vecs[0]; Th[1] = vecs[3]; Th[2] = vecs[6];
+        } else {
+            fm_motion tmp;
+            memset(&tmp, 0, sizeof tmp);
+            if (fm__bh_rotation(&ms, &tmp) != FM_OK)
+                continue;
+            memcpy(wh, tmp.omega, sizeof wh);
+        }
+        for (int a = 0; a < t->nu; ++a) {
+            const int k = t->usable[a];
+            double e;
+            if (model == FM_MODEL_ROTATION) {
+                e = rotation_region_error(&t->tm[k], wh);
+            } else if (model == FM_MODEL_TRANSLATION) {
+                double G[9];
+                fm__sym3_unpack(t->tm[k].G, G);
+                e = 0;
+                for (int i = 0; i < 3; ++i)
+                    for (int j = 0; j < 3; ++j)
+                        e += Th[i] * G[i * 3 + j] * Th[j];
+            } else {
+                e = fm__general_region_error(t->prep + rs * k, Th, wh);
+            }
+            t->err[a] = e / (double)t->tm[k].n_valid;
+        }
+        /* median tile error (select on a copy) */
+        float *tmp = p->sample;
+        for (int a = 0; a < t->nu; ++a)
+            tmp[a] = (float)t->err[a];
+        const double med = fm__select_kth(tmp, (size_t)t->nu, (size_t)t->nu / 2);
+        if (med < best) {
+            best = med;
+            memcpy(T, Th, sizeof Th);
+            memcpy(w, wh, sizeof wh);
+        }
+    }
+    if (!isfinite(best))
+        return fm__fail(FM_ERR_DEGENERATE, "no candidate %s could be fitted to the tiles",
+                        model == FM_MODEL_GENERAL ? "motion"
+                        : model == FM_MODEL_TRANSLATION ? "translation" : "rotation");
+    return FM_OK;
+}
+
+/* the model's residual mode for kernels/robust.cl */
+int fm__residual_mode(fm_model model)
+{
+    return (model == FM_MODEL_ROTATION || model == FM_MODEL_NONE) ? FM_RES_FLOW : 0;
+}
+
+/* Solve the model from weighted moments, starting (general) from T. */
+static fm_status model_solve(fm_plan *p, fm_model model, const fm_moments *mw, double T[3],
+                             double w[3], double *E, int *evals, int *conv)
+{
+    if (model == FM_MODEL_GENERAL) {
         const double T0[3] = {T[0], T[1], T[2]};
         int ev = 0;
-        if ((s = fm__general_fit(&mw, 0, T0, p->options.max_iterations, T, w, &E, &ev, &conv)) !=
-            FM_OK)
-            break;
-        evals += ev;
-        const double dot = fabs(T[0] * T0[0] + T[1] * T0[1] + T[2] * T0[2]);
-        if (1 - dot < 1e-14) {
-            ++it;
-            break;
-        }
+        fm_status s = fm__general_fit(mw, 0, T0, p->options.max_iterations, NULL, T, w, E, &ev,
+                                      conv);
+        *evals += ev;
+        return s;
     }
-    if (s == FM_OK) {
-        /* final weights for the result, and the inlier mask */
-        s = residuals(p, T, w);
+    fm_motion tmp;
+    memset(&tmp, 0, sizeof tmp);
+    if (model == FM_MODEL_TRANSLATION) {
+        double G[9], vals[3], vecs[9];
+        fm__sym3_unpack(mw->G, G);
+        fm_status s = fm__sym3_eigen(G, vals, vecs);
+        if (s != FM_OK)
+            return s;
+        if (!(vals[2] > 0))
+            return fm__fail(FM_ERR_DEGENERATE, "the weighted flow vanishes: the translation "
+                            "direction is undefined");
+        T[0] = vecs[0]; T[1] = vecs[3]; T[2] = vecs[6];
+        w[0] = w[1] = w[2] = 0;
+        *E = fmax(vals[0], 0.0);
+        *conv = 1;
+        return FM_OK;
+    }
+    fm_status s = fm__bh_rotation(mw, &tmp);
+    if (s != FM_OK)
+        return s;
+    memcpy(w, tmp.omega, 3 * sizeof(double));
+    T[0] = T[1] = T[2] = 0;
+    *E = tmp.residual * (double)(mw->n_valid > 0 ? mw->n_valid : 1);
+    *conv = 1;
+    return FM_OK;
+}
+
+/* IRLS for one model from fit->T, fit->omega; leaves the final weights in
+ * p->wts, their moments in fit->mw and the final residual scale. */
+static fm_status irls(fm_plan *p, fm_model model, fm_robust loss, int max_it, double tol,
+                      fm_rfit *fit)
+{
+    const int mode = fm__residual_mode(model);
+    const double zero[3] = {0, 0, 0};
+    double *T = fit->T, *w = fit->omega;
+    fm_status s = FM_OK;
+    int it;
+    for (it = 0; it < max_it; ++it) {
+        if ((s = fm__residuals(p, T, model == FM_MODEL_TRANSLATION ? zero : w, mode)) != FM_OK)
+            return s;
         size_t nv;
-        double scale = s == FM_OK ? robust_scale(p, &nv) : 0;
+        double scale = fm__robust_scale(p, mode, &nv);
         if (!(scale > 0))
-            scale = 1e-12;
-        if (s == FM_OK)
-            s = weights(p, loss, scale);
-        const size_t npix = (size_t)p->width * p->height;
-        float *wbuf = weights_out ? weights_out : p->sample;
-        if (s == FM_OK) {
-            cl_int err = clEnqueueReadBuffer(p->queue, p->wts, CL_TRUE, 0, npix * sizeof(float),
-                                             wbuf, 0, NULL, NULL);
-            if (err != CL_SUCCESS)
-                s = fm__fail_cl(err, "reading the robust weights");
+            scale = 1e-12; /* an exact fit: any non-zero residual is an outlier */
+        if ((s = fm__weights(p, loss, fm__loss_constant(loss) * scale)) != FM_OK ||
+            (s = fm__weighted_moments(p, &fit->mw)) != FM_OK)
+            return s;
+        const double T0[3] = {T[0], T[1], T[2]}, w0[3] = {w[0], w[1], w[2]};
+        if ((s = model_solve(p, model, &fit->mw, T, w, &fit->E, &fit->evals, &fit->conv)) !=
+            FM_OK)
+            return s;
+        double change;
+        if (model == FM_MODEL_ROTATION) {
+            const double d = fmax(fabs(w[0] - w0[0]), fmax(fabs(w[1] - w0[1]), fabs(w[2] - w0[2])));
+            const double mag = fmax(fabs(w[0]), fmax(fabs(w[1]), fabs(w[2])));
+            change = d <= tol * mag || d == 0 ? 0 : 1;
+        } else {
+            change = 1 - fabs(T[0] * T0[0] + T[1] * T0[1] + T[2] * T0[2]);
+            change = change < 0.5 * tol * tol ? 0 : 1; /* angle below tol (rad) */
         }
-        if (s == FM_OK && method == FM_METHOD_BH_GENERAL) {
-            out->n_valid = all.n_valid;
-            s = fm__general_finish(&mw, T, w, E, evals, conv, out);
-            if (s == FM_OK)
-                s = fm__check_translation(p, out);
-            out->n_valid = all.n_valid;
-            out->iterations = it;
-            fm__plan_unbind(p);
-        } else if (s == FM_OK) {
-            for (size_t i = 0; i < npix; ++i)
-                p->inliers[i] = wbuf[i] >= 0.5f && (!mask || mask[i]);
-            fm__plan_unbind(p);
-            s = fm_plan_estimate(p, method, flow, p->inliers, out);
-            out->iterations += it;
+        if (change == 0) {
+            ++it;
+            fit->irls_conv = 1;
+            break;
         }
     }
-    fm__plan_unbind(p);
-    return s;
+    fit->iterations += it;
+    /* final weights for the result */
+    if ((s = fm__residuals(p, T, model == FM_MODEL_TRANSLATION ? zero : w, mode)) != FM_OK)
+        return s;
+    size_t nv;
+    double scale = fm__robust_scale(p, mode, &nv);
+    if (!(scale > 0))
+        scale = 1e-12;
+    fit->scale = scale;
+    if ((s = fm__weights(p, loss, fm__loss_constant(loss) * scale)) != FM_OK)
+        return s;
+    return fm__weighted_moments(p, &fit->mw);
+}
+
+fm_status fm__robust_fit(fm_plan *p, const fm_tiles *t, const fm_moments *all, fm_model model,
+                         fm_robust loss, int start_given, int max_it, double tol, fm_rfit *fit)
+{
+    if (!start_given) {
+        memset(fit, 0, sizeof *fit);
+        fm_status s = lmeds(p, t, model, fit->T, fit->omega);
+        if (s == FM_ERR_TOO_FEW_CONSTRAINTS) {
+            /* too few tiles for a median (a small or mostly masked field):
+             * start from the plain least-squares fit of the whole field */
+            int ev = 0;
+            fm_moments m = *all;
+            s = model_solve(p, model, &m, fit->T, fit->omega, &fit->E, &ev, &fit->conv);
+            if (model == FM_MODEL_GENERAL && s == FM_OK)
+                s = fm__general_fit(all, FM_LATTICE_MAX_GRID, NULL, p->options.max_iterations,
+                                    p->lattice, fit->T, fit->omega, &fit->E, &ev, &fit->conv);
+        }
+        if (s != FM_OK)
+            return s;
+    }
+    fit->model = model;
+    return irls(p, model, loss, max_it, tol, fit);
 }

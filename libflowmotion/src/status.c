@@ -28,6 +28,9 @@ const char *fm_status_string(fm_status status)
     case FM_ERR_UNKNOWN_METHOD: return "unknown estimation method";
     case FM_ERR_DEVICE_UNSUPPORTED: return "the OpenCL device lacks a required feature";
     case FM_ERR_TOO_FEW_CONSTRAINTS: return "too few valid constraints for the method";
+    case FM_ERR_FORKED:
+        return "the library's OpenCL runtime was initialised before fork(); OpenCL cannot "
+               "run in the child: use the spawn start method";
     }
     return "unknown status code";
 }

@@ -1,114 +1,12 @@
 /* subspace.c - the Jepson-Heeger linear subspace methods of Earnshaw &
- * Blostein (1996) section 2: mask coefficients, the constraint pass, and
+ * Blostein (1996) section 2: the constraint pass (its masks: masks.c) and
  * the biased, dithered, unbiased (Kanatani) and whitened (MacLean-Jepson)
  * estimators. */
 #include <float.h>
-#include <lapacke.h>
 #include <math.h>
 #include <string.h>
 
-#include "internal.h"
-
-/* Coefficients c of [EB] eq. 2. The twisted rotational flow
- * |s|^2 Omega - (s . Omega) s is a quadratic polynomial in (x, y), hence in
- * the pixel offsets (dx, dy) inside a patch, so tau = sum c_j q_j is
- * perpendicular to T for any Omega exactly when c is orthogonal to the six
- * monomials 1, dx, dy, dx^2, dx dy, dy^2 over the patch. We take the centre
- * impulse e_0 and remove its projection onto their span,
- * c = e_0 - P (P^T P)^-1 P^T e_0, then scale to unit sum of squares. Of all
- * admissible masks this one is closest to the centre impulse, i.e. it keeps
- * the constraint as local as the annihilation allows.
- * Separable variant: the same construction in 1-D against 1, dx, dx^2 gives
- * c_x, and c = c_x c_x^T annihilates every quadratic too (each monomial of
- * degree <= 2 has degree <= 2 in dx or in dy alone... and c_x kills both
- * factors' sums). It costs 2k per centre when applied as two 1-D passes.
- * The full mask is the default: at the default S = 8 the constraint pass is
- * a small fraction of the moments pass either way, and the full mask has
- * the larger centre weight (less smoothing of the flow). */
-static fm_status project_impulse(int n, int dims, int npoly, const double *P, double *c)
-{
-    /* P is n x npoly row-major; solve (P^T P) a = P^T e0, c = e0 - P a */
-    double A[36] = {0}, b[6] = {0};
-    const int centre = n / 2;
-    for (int i = 0; i < npoly; ++i) {
-        b[i] = P[centre * npoly + i];
-        for (int j = 0; j < npoly; ++j) {
-            double sum = 0;
-            for (int r = 0; r < n; ++r)
-                sum += P[r * npoly + i] * P[r * npoly + j];
-            A[i * npoly + j] = sum;
-        }
-    }
-    lapack_int info = LAPACKE_dposv(LAPACK_ROW_MAJOR, 'U', npoly, 1, A, npoly, b, 1);
-    if (info != 0)
-        return fm__fail(FM_ERR_LAPACK, "LAPACKE_dposv failed building the %d-D mask (info=%d)",
-                        dims, (int)info);
-    double norm = 0;
-    for (int r = 0; r < n; ++r) {
-        double v = (r == centre) ? 1.0 : 0.0;
-        for (int i = 0; i < npoly; ++i)
-            v -= P[r * npoly + i] * b[i];
-        c[r] = v;
-        norm += v * v;
-    }
-    if (!(norm > 1e-20))
-        return fm__fail(FM_ERR_INVALID_ARGUMENT, "mask too small for the quadratic annihilation");
-    for (int r = 0; r < n; ++r)
-        c[r] /= sqrt(norm);
-    return FM_OK;
-}
-
-fm_status fm__plan_init_subspace(fm_plan *p)
-{
-    const int k = p->k, r = k / 2, n = k * k;
-    double c[31 * 31] = {0}, P[31 * 31 * 6] = {0};
-    fm_status s;
-    if (p->options.separable) {
-        double cx[31] = {0}, P1[31 * 3] = {0};
-        for (int i = 0; i < k; ++i) {
-            const double d = (double)(i - r) / r;
-            P1[i * 3 + 0] = 1; P1[i * 3 + 1] = d; P1[i * 3 + 2] = d * d;
-        }
-        if ((s = project_impulse(k, 1, 3, P1, cx)) != FM_OK)
-            return s;
-        for (int i = 0; i < k; ++i)
-            for (int j = 0; j < k; ++j)
-                c[i * k + j] = cx[i] * cx[j];
-    } else {
-        for (int i = 0; i < k; ++i)
-            for (int j = 0; j < k; ++j) {
-                const double dy = (double)(i - r) / r, dx = (double)(j - r) / r;
-                double *row = P + (i * k + j) * 6;
-                row[0] = 1; row[1] = dx; row[2] = dy;
-                row[3] = dx * dx; row[4] = dx * dy; row[5] = dy * dy;
-            }
-        if ((s = project_impulse(n, 2, 6, P, c)) != FM_OK)
-            return s;
-    }
-    /* moments of c^2 over the offsets, for the noise covariance (eq. 7) */
-    p->coef_mu[0] = p->coef_mu[1] = p->coef_mu2[0] = p->coef_mu2[1] = 0;
-    /* stored as k rows of kp = k rounded up to 8, zero padded, for the
-     * 8-lane loads of kernels/constraints.cl */
-    const int kp = (k + 7) & ~7;
-    float cf[31 * 32] = {0};
-    for (int i = 0; i < k; ++i)
-        for (int j = 0; j < k; ++j) {
-            const double w = c[i * k + j] * c[i * k + j];
-            p->coef_mu[0] += w * (j - r);
-            p->coef_mu[1] += w * (i - r);
-            p->coef_mu2[0] += w * (j - r) * (j - r);
-            p->coef_mu2[1] += w * (i - r) * (i - r);
-            cf[i * kp + j] = (float)c[i * k + j];
-        }
-    /* centre the grid of constraint centres in the image */
-    p->x0 = r + ((p->width - k) - (p->ncx - 1) * p->spacing) / 2;
-    p->y0 = r + ((p->height - k) - (p->ncy - 1) * p->spacing) / 2;
-    cl_int err = clEnqueueWriteBuffer(p->queue, p->coef, CL_TRUE, 0,
-                                      (size_t)k * kp * sizeof(float), cf, 0, NULL, NULL);
-    if (err != CL_SUCCESS)
-        return fm__fail_cl(err, "uploading the mask coefficients");
-    return FM_OK;
-}
+#include "passes.h"
 
 typedef struct {
     double n, D[6], sx, sy, sxx, syy, sxy;
@@ -116,39 +14,27 @@ typedef struct {
 
 /* The constraint pass: D = sum tau tau^T ([EB] eq. 5), optionally dithered
  * with standard deviation sigma_d (normalised units). */
-static fm_status run_constraints(fm_plan *p, double sigma_d, uint64_t seed, con_sums *cs)
+static fm_status run_constraints(fm_plan *p, double sigma_d, uint64_t seed, int write_tau,
+                                 con_sums *cs)
 {
-    cl_uint a;
-    cl_kernel kk = p->spacing == 1 ? p->k_constraints_dense : p->k_constraints;
-    const cl_float sd = (cl_float)sigma_d;
-    const cl_uint lo = (cl_uint)(seed & 0xffffffffu);
-    const cl_uint hi = (cl_uint)(seed >> 32);
-    cl_int err = fm__set_common_args(p, kk, &a);
-    err |= clSetKernelArg(kk, a++, sizeof(cl_mem), &p->coef);
-    err |= clSetKernelArg(kk, a++, sizeof(cl_int), &p->k);
-    err |= clSetKernelArg(kk, a++, sizeof(cl_int), &p->spacing);
-    err |= clSetKernelArg(kk, a++, sizeof(cl_int), &p->ncx);
-    err |= clSetKernelArg(kk, a++, sizeof(cl_int), &p->ncy);
-    err |= clSetKernelArg(kk, a++, sizeof(cl_int), &p->x0);
-    err |= clSetKernelArg(kk, a++, sizeof(cl_int), &p->y0);
-    err |= clSetKernelArg(kk, a++, sizeof(cl_float), &sd);
-    err |= clSetKernelArg(kk, a++, sizeof(cl_uint), &lo);
-    err |= clSetKernelArg(kk, a++, sizeof(cl_uint), &hi);
-    err |= clSetKernelArg(kk, a++, sizeof(cl_mem), &p->xt);
-    err |= clSetKernelArg(kk, a++, sizeof(cl_mem), &p->xs);
-    err |= clSetKernelArg(kk, a++, sizeof(cl_mem), &p->yt);
-    err |= clSetKernelArg(kk, a++, sizeof(cl_mem), &p->ys);
-    err |= clSetKernelArg(kk, a++, sizeof(cl_mem), &p->partial);
-    if (err != CL_SUCCESS)
-        return fm__fail_cl(err, "setting the constraint kernel's arguments");
     double sum[FM_NCON];
-    fm_status s = fm__plan_reduce(p, kk, (size_t)p->ncy, FM_NCON, sum, "running the constraint pass");
+    fm_status s = fm__pass_constraints(p, &p->field, sigma_d, seed, write_tau, sum);
     if (s != FM_OK)
         return s;
     cs->n = sum[0];
     memcpy(cs->D, sum + 1, sizeof cs->D);
     cs->sx = sum[7]; cs->sy = sum[8]; cs->sxx = sum[9]; cs->syy = sum[10]; cs->sxy = sum[11];
     return FM_OK;
+}
+
+/* the normalised centre (x, y) of constraint j, rounded as the kernels'
+ * coordinate tables */
+static void centre_of(const fm_plan *p, size_t j, double *x, double *y)
+{
+    const int col = p->x0 + (int)(j % (size_t)p->ncx) * p->spacing;
+    const int row = p->y0 + (int)(j / (size_t)p->ncx) * p->spacing;
+    *x = (float)((col - p->camera.cx) / p->camera.fx);
+    *y = (float)((row - p->camera.cy) / p->camera.fy);
 }
 
 /* M = (1/sigma^2) sum_i Sigma_tau_i ([EB] eq. 7 and 11) for isotropic pixel
@@ -210,52 +96,443 @@ static fm_status whiten(const double D[9], const double M[9], double Mi[9], doub
     return fm__sym3_eigen(W, vals, vecs);
 }
 
-fm_status fm__subspace(fm_plan *p, fm_method method, const fm_moments *m, fm_motion *out)
+/* The checks every subspace estimate starts with: enough constraints, and
+ * constraint vectors that are not all rounding. */
+static fm_status check_constraints(const fm_plan *p, const con_sums *cs, const fm_moments *m,
+                                   const double D[9])
 {
-    con_sums cs;
-    fm_status s = run_constraints(p, 0.0, 0, &cs);
-    if (s != FM_OK)
-        return s;
-    out->n_constraints = (int64_t)llround(cs.n);
-    if (cs.n < 3)
+    if (cs->n < 3)
         return fm__fail(FM_ERR_TOO_FEW_CONSTRAINTS,
                         "%.0f constraint vector(s) from valid %d x %d patches on the S = %d grid; "
                         "the subspace methods need at least 3 (use a smaller spacing or mask, or "
                         "a mask with fewer holes)",
-                        cs.n, (int)p->k, (int)p->k, (int)p->spacing);
-    double D[9], M1[9], vals[3], vecs[9], Mi[9];
-    fm__sym3_unpack(cs.D, D);
+                        cs->n, (int)p->k, (int)p->k, (int)p->spacing);
     /* tau carries only rounding when the flow is quadratic in x, y (zero,
      * purely rotational, or a plane's): compare trace(D) with the energy the
      * constraints would have for flow of the same size without that
      * structure, n_constraints * mean |q|^2 (c has unit sum of squares) */
-    const double qscale = cs.n * (m->G[0] + m->G[1] + m->G[2]) / (double)(m->n_valid);
+    const double qscale = cs->n * (m->G[0] + m->G[1] + m->G[2]) / (double)(m->n_valid);
     if (!(D[0] + D[4] + D[8] > 1e-10 * qscale))
         return fm__fail(FM_ERR_DEGENERATE,
                         "every constraint vector is zero: the flow is zero, a pure rotation, or "
                         "that of a plane (quadratic in x, y, which the mask annihilates): the "
                         "subspace methods cannot determine T (bh-general can, up to the "
                         "two-fold ambiguity of a plane)");
+    return FM_OK;
+}
+
+/* The estimators of [EB] section 2 from D (dithered already for
+ * subspace-dithered) and M (eq. 7, for sigma = 1 pixel): T (unit) and the
+ * eigen data of the method's matrix. sigma2 in pixels^2 (unbiased). For
+ * subspace-optimized, T = v1 of D (the search on the v1-v2 circle follows). */
+static fm_status estimator(fm_method method, const double D[9], const double M[9], double sigma2,
+                           double T[3], double vals[3], double vecs[9])
+{
+    fm_status s;
+    double Mi[9];
+    switch (method) {
+    case FM_METHOD_SUBSPACE_BIASED:
+    case FM_METHOD_SUBSPACE_OPTIMIZED:
+    case FM_METHOD_SUBSPACE_DITHERED:
+        s = fm__sym3_eigen(D, vals, vecs);
+        break;
+    case FM_METHOD_SUBSPACE_UNBIASED: {
+        /* Kanatani: D^ = D~ - sum Sigma_tau_i (eq. 10) */
+        double Du[9];
+        for (int i = 0; i < 9; ++i)
+            Du[i] = D[i] - sigma2 * M[i];
+        s = fm__sym3_eigen(Du, vals, vecs);
+        break;
+    }
+    case FM_METHOD_SUBSPACE_WHITENED:
+        s = whiten(D, M, Mi, vals, vecs);
+        break;
+    default:
+        return fm__fail(FM_ERR_UNKNOWN_METHOD, "not a subspace method: %d", (int)method);
+    }
+    if (s != FM_OK)
+        return s;
+    T[0] = vecs[0]; T[1] = vecs[3]; T[2] = vecs[6];
+    if (method == FM_METHOD_SUBSPACE_WHITENED) {
+        /* back to the original frame, T^ = M^-1/2 T~ (eq. 13), renormalised */
+        const double t[3] = {T[0], T[1], T[2]};
+        for (int i = 0; i < 3; ++i)
+            T[i] = Mi[i * 3] * t[0] + Mi[i * 3 + 1] * t[1] + Mi[i * 3 + 2] * t[2];
+        const double n = sqrt(T[0] * T[0] + T[1] * T[1] + T[2] * T[2]);
+        for (int i = 0; i < 3; ++i)
+            T[i] /= n;
+    }
+    return FM_OK;
+}
+
+/* M_j of one constraint centred at (x, y) (eq. 6-7, sigma = 1 pixel), as
+ * noise_matrix for a single centre */
+static void noise_matrix_at(const fm_plan *p, double x, double y, double M[9])
+{
+    con_sums one = {1, {0, 0, 0, 0, 0, 0}, x, y, x * x, y * y, x * y};
+    noise_matrix(p, &one, M);
+}
+
+static double quad3(const double M[9], const double T[3])
+{
+    double s = 0;
+    for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j)
+            s += T[i] * M[i * 3 + j] * T[j];
+    return s;
+}
+
+/* ---- the covariance of T at the constraint level ([EB] section 3) --------
+ * The estimators solve (D~ - lambda M') T = 0 with D~ = D - c M (c = sigma^2
+ * for subspace-unbiased with a known sigma, else 0) and M' = I (biased,
+ * dithered, unbiased with a known sigma) or M (whitened, and unbiased with
+ * sigma estimated as the whitened matrix's smallest eigenvalue, which is
+ * then the same estimator). Perturbing D~ by Delta D with T -> T + E dt (E =
+ * the tangent basis, 3 x 2) and eliminating d lambda (T^T (D~ - lambda M')
+ * = 0) gives, to first order,
+ *   A2 dt = -Q (Delta D) T,  A2 = E^T (D~ - lambda M') E,
+ *   Q = E^T (I - M' T T^T / (T^T M' T)),
+ * the generalised form of [EB] eq. 28-31. (Delta D) T = sum_j tau_j
+ * (Delta tau_j . T) + ..., with Var(Delta tau_j . T) = sigma^2 T^T M_j T
+ * (eq. 7), so its covariance is S = sigma^2 sum_j w_j^2 (T^T M_j T) tau_j
+ * tau_j^T (w_j = 1, or the robust weights), sigma^2 estimated from the
+ * normalised residuals r_j = tau_j . T / sqrt(T^T M_j T) as sum w r^2 /
+ * (sum w - 2); Q removes the mean sigma^2 M T of (Delta D) T for the
+ * antibiased methods. (The per-constraint HC0 form sum (tau_j . T)^2 tau_j
+ * tau_j^T covered only 90.6-93.8% of the 95% cones with the ~120
+ * constraints of a 96 x 96 field: too few terms for a sandwich's meat.)
+ * Cov(dt) = kappa_c A2^-1 Q S Q^T A2^-1, kappa_c the correlation inflation
+ * of the r_j on the grid of centres (constraints of overlapping patches, S
+ * < k, or of smooth flow errors are correlated). Omega (eq. 14 for this T)
+ * then gets its own covariance plus G Ctt G^T (covariance.c). wc:
+ * per-constraint weights or NULL. */
+static fm_status subspace_covariance(fm_plan *p, fm_method method, const double D[9],
+                                     const double M[9], double sigma2, int sigma_known,
+                                     const float *wc, fm_motion *out)
+{
+    const double *T = out->T;
+    double e1[3], e2[3], Mp[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1}, Dt[9];
+    fm__tangent_basis(T, e1, e2);
+    const int whitened = method == FM_METHOD_SUBSPACE_WHITENED ||
+                         (method == FM_METHOD_SUBSPACE_UNBIASED && !sigma_known);
+    const double c = method == FM_METHOD_SUBSPACE_UNBIASED && sigma_known ? sigma2 : 0;
+    for (int i = 0; i < 9; ++i) {
+        Dt[i] = D[i] - c * M[i];
+        if (whitened)
+            Mp[i] = M[i];
+    }
+    const double tmt = quad3(Mp, T), lambda = quad3(Dt, T) / tmt;
+    const double *E[2] = {e1, e2};
+    double A2[4], Q[2][3], MT[3];
+    for (int i = 0; i < 3; ++i)
+        MT[i] = Mp[i * 3] * T[0] + Mp[i * 3 + 1] * T[1] + Mp[i * 3 + 2] * T[2];
+    for (int a = 0; a < 2; ++a) {
+        for (int b = 0; b < 2; ++b) {
+            double v = 0;
+            for (int i = 0; i < 3; ++i)
+                for (int j = 0; j < 3; ++j)
+                    v += E[a][i] * (Dt[i * 3 + j] - lambda * Mp[i * 3 + j]) * E[b][j];
+            A2[a * 2 + b] = v;
+        }
+        const double em = E[a][0] * MT[0] + E[a][1] * MT[1] + E[a][2] * MT[2];
+        for (int i = 0; i < 3; ++i)
+            Q[a][i] = E[a][i] - em * T[i] / tmt;
+    }
+    /* S / sigma^2, the noise variance of the normalised residuals and their
+     * grid (for kappa_c) */
+    const size_t nc = (size_t)p->ncx * p->ncy;
+    double S[9] = {0}, n = 0, sw = 0, swr2 = 0;
+    for (size_t j = 0; j < nc; ++j) {
+        const float *t = p->tau_host + 4 * j;
+        const double w = wc ? wc[j] : 1.0;
+        if (!(t[3] > 0) || !(w > 0)) {
+            p->con_r[j] = NAN;
+            continue;
+        }
+        const double tau[3] = {t[0], t[1], t[2]};
+        const double r = tau[0] * T[0] + tau[1] * T[1] + tau[2] * T[2];
+        double x, y, Mj[9];
+        centre_of(p, j, &x, &y);
+        noise_matrix_at(p, x, y, Mj);
+        const double tmj = quad3(Mj, T), rn = r / sqrt(tmj);
+        p->con_r[j] = (float)(sqrt(w) * rn);
+        const double f = w * w * tmj;
+        for (int a = 0; a < 3; ++a)
+            for (int b = 0; b < 3; ++b)
+                S[a * 3 + b] += f * tau[a] * tau[b];
+        n += 1;
+        sw += w;
+        swr2 += w * rn * rn;
+    }
+    /* sigma^2 (pixels^2) from the normalised residuals, two degrees of freedom
+     * for T */
+    const double sigma_c2 = sw > 2 ? swr2 / (sw - 2) : 0;
+    for (int i = 0; i < 9; ++i)
+        S[i] *= sigma_c2;
+    double lag[FM_NLAGROW];
+    fm__lag_sums_host(p->con_r, p->ncx, p->ncy, lag);
+    const double kappa_c = fm__kappa_from_lags(lag);
+    /* Ctt = scale A2^-1 (Q S Q^T) A2^-1 */
+    double QSQ[4];
+    for (int a = 0; a < 2; ++a)
+        for (int b = 0; b < 2; ++b) {
+            double v = 0;
+            for (int i = 0; i < 3; ++i)
+                for (int j = 0; j < 3; ++j)
+                    v += Q[a][i] * S[i * 3 + j] * Q[b][j];
+            QSQ[a * 2 + b] = v;
+        }
+    const double det = A2[0] * A2[3] - A2[1] * A2[2];
+    const double *Ctt_p = NULL;
+    double Ctt[4];
+    if (n > 2 && A2[0] > 0 && A2[3] > 0 && det > 1e-12 * A2[0] * A2[3]) {
+        const double Ai[4] = {A2[3] / det, -A2[1] / det, -A2[2] / det, A2[0] / det};
+        const double scale = kappa_c;
+        double tmp[4];
+        for (int a = 0; a < 2; ++a)
+            for (int b = 0; b < 2; ++b)
+                tmp[a * 2 + b] = Ai[a * 2] * QSQ[b] + Ai[a * 2 + 1] * QSQ[2 + b];
+        for (int a = 0; a < 2; ++a)
+            for (int b = 0; b < 2; ++b)
+                Ctt[a * 2 + b] = scale * (tmp[a * 2] * Ai[b] + tmp[a * 2 + 1] * Ai[2 + b]);
+        Ctt[1] = Ctt[2] = 0.5 * (Ctt[1] + Ctt[2]);
+        Ctt_p = Ctt;
+    }
+    /* pixel level: Omega by eq. 14 for this T, its covariance, sigma_px */
+    return fm__covariance_given_t_block(p, NULL, Ctt_p, kappa_c, out);
+}
+
+/* subspace-optimized: T = cos(phi) v1 + sin(phi) v2 lies in the plane of
+ * the two smallest eigenvectors of D, whose normal v3 tilts with the noise:
+ * to first order ([EB] eq. 28-29 for the largest eigenvector) dv3 =
+ * sum_{k=1,2} v_k (v_k^T dD v3) / (lambda3 - lambda_k), and T, held in the
+ * plane, moves out of it by o = -T . dv3 = g^T (dD) v3, g = -(cos(phi) v1 /
+ * (lambda3 - lambda1) + sin(phi) v2 / (lambda3 - lambda2)). With (dD) v3 =
+ * sum_j w_j (dtau_j (tau_j . v3) + tau_j (dtau_j . v3)) and Cov(dtau_j) =
+ * sigma^2 M_j: Var(o) = kappa_c sigma^2 sum_j w_j^2 h_j^T M_j h_j, h_j =
+ * (tau_j . v3) g + (g . tau_j) v3 (sigma^2 and kappa_c as in
+ * subspace_covariance). The in-plane part is ML_2's (covariance.c). */
+static fm_status optimized_covariance(fm_plan *p, const double vals[3], const double vecs[9],
+                                      const float *wc, fm_motion *out)
+{
+    const double *T = out->T;
+    const double v1[3] = {vecs[0], vecs[3], vecs[6]}, v2[3] = {vecs[1], vecs[4], vecs[7]};
+    const double v3[3] = {vecs[2], vecs[5], vecs[8]};
+    const double c = T[0] * v1[0] + T[1] * v1[1] + T[2] * v1[2];
+    const double sn = T[0] * v2[0] + T[1] * v2[1] + T[2] * v2[2];
+    const double d1 = vals[2] - vals[0], d2 = vals[2] - vals[1];
+    double var_o = NAN;
+    if (d1 > 0 && d2 > 0) {
+        double g[3];
+        for (int i = 0; i < 3; ++i)
+            g[i] = -(c * v1[i] / d1 + sn * v2[i] / d2);
+        const size_t nc = (size_t)p->ncx * p->ncy;
+        double sum = 0, sw = 0, swr2 = 0;
+        for (size_t j = 0; j < nc; ++j) {
+            const float *t = p->tau_host + 4 * j;
+            const double w = wc ? wc[j] : 1.0;
+            if (!(t[3] > 0) || !(w > 0)) {
+                p->con_r[j] = NAN;
+                continue;
+            }
+            const double tau[3] = {t[0], t[1], t[2]};
+            double x, y, Mj[9];
+            centre_of(p, j, &x, &y);
+            noise_matrix_at(p, x, y, Mj);
+            const double r = (tau[0] * T[0] + tau[1] * T[1] + tau[2] * T[2]) / sqrt(quad3(Mj, T));
+            p->con_r[j] = (float)(sqrt(w) * r);
+            sw += w;
+            swr2 += w * r * r;
+            const double tv = tau[0] * v3[0] + tau[1] * v3[1] + tau[2] * v3[2];
+            const double tg = tau[0] * g[0] + tau[1] * g[1] + tau[2] * g[2];
+            const double h[3] = {tv * g[0] + tg * v3[0], tv * g[1] + tg * v3[1],
+                                 tv * g[2] + tg * v3[2]};
+            sum += w * w * quad3(Mj, h);
+        }
+        double lag[FM_NLAGROW];
+        fm__lag_sums_host(p->con_r, p->ncx, p->ncy, lag);
+        if (sw > 2)
+            var_o = fm__kappa_from_lags(lag) * swr2 / (sw - 2) * sum;
+    }
+    return fm__covariance_in_plane(p, v3, var_o, out);
+}
+
+/* ---- the pixel-level check of a constraint estimate (issue 11) ---------
+ * The constraint methods see the flow through the tau_j of patches. On
+ * estimated flow, which a smoothness term blurs across depth edges (the
+ * very parallax the tau_j measure), they can land 10-30 degrees from the
+ * truth while their covariance (section 3) reports a few degrees (Yosemite
+ * ground, Horn-Schunck flow: subspace-biased 15.2 deg off, T_sigma 0.8), a
+ * confident wrong answer. The check compares the estimate with what the
+ * pixels say near it, like a Hausman test: the pixel fit T_px is refined
+ * from T (pixel_fit: three rounds of Tukey weights from the ML_2 residuals,
+ * across A T, positive depth only, at the robust scale (robust.c), each
+ * followed by the weighted ML_2 refinement ([BH] ML_2, Omega as in [EB]
+ * eq. 14) on every n-th row; then one Gauss-Newton step on the whole
+ * field), with its sandwich covariance C_px (covariance.c), and
+ *   pixel_check = d^T (C + C_px)^-1 d,   d = T_px's gnomonic coordinates
+ *   in T's tangent plane, C the estimate's own T block.
+ * If both estimate the same T, d is zero-mean with Cov(d) = C + C_px -
+ * 2 Cov(T, T_px) <= C + C_px (the errors of two estimates from the same
+ * data are positively correlated), so pixel_check is at most chi-square
+ * with 2 degrees of freedom: its 1e-4 quantile, 18.42, bounds the false
+ * alarms. Above it FM_FLAG_INCONSISTENT is set and the pixel fit becomes
+ * alternatives[0], delta = (E_px - E) / (kappa sigma^2) in ML_2 units
+ * (negative: it fits the pixels better). (A single Gauss-Newton step from
+ * T alone was tried and has no power: the Tukey weights at a wrong T keep
+ * the pixels that agree with it, and the step stays small.) Measured:
+ * seeded 64 x 64 scenes with i.i.d. Gaussian / Laplace noise of 1-10%
+ * (1,200 trials per method), no alarm for subspace-whitened / -optimized
+ * (medians 0.6-1.6, largest 17.6), and for subspace-biased only where its
+ * bias is real (30 deg off the axis at 5-10% noise); on Yosemite's
+ * Horn-Schunck flow 127-2,927, alternatives 0.2-0.3 deg from the truth.
+ * Costs the refinement on every call (35-90 ms at 320 x 240 / 640 x 480);
+ * off with the plan option pixel_check = 0. The field is bound; m its
+ * moments. */
+#define FM_PIXEL_CHECK_LIMIT 18.42
+static fm_status pixel_fit(fm_plan *p, const fm_motion *out, fm_alternative *a);
+static fm_status pixel_weights(fm_plan *p, const double T[3], const double omega[3])
+{
+    fm_status s = fm__residuals(p, T, omega, FM_RES_DEPTH_POSITIVE);
+    if (s != FM_OK)
+        return s;
+    const double sc = fm__robust_scale(p, FM_RES_DEPTH_POSITIVE, NULL);
+    return fm__weights(p, FM_ROBUST_TUKEY, fm__loss_constant(FM_ROBUST_TUKEY) * sc);
+}
+
+static fm_status pixel_check(fm_plan *p, const fm_moments *m, fm_motion *out)
+{
+    out->pixel_check = 0;
+    if (!p->options.pixel_check || !(out->flags & FM_FLAG_HAS_T) || !(out->T_sigma_deg > 0))
+        return FM_OK;
+    fm_status s = fm__robust_prepare(p);
+    if (s != FM_OK)
+        return s;
+    fm__set_scale_floor(p, m);
+    fm_alternative a;
+    if ((s = pixel_fit(p, out, &a)) != FM_OK)
+        return s == FM_ERR_DEGENERATE ? FM_OK : s;
+    /* d: the pixel fit's gnomonic coordinates in T's tangent plane (T's
+     * basis, out->tangent); C_px rotated into it, R_ab = e_a . f_b */
+    const double *T = out->T, *e[2] = {out->tangent, out->tangent + 3};
+    const double *f[2] = {a.tangent, a.tangent + 3};
+    const double dt = a.T[0] * T[0] + a.T[1] * T[1] + a.T[2] * T[2];
+    const double den = fmax(dt, 0.05); /* beyond 87 degrees: inconsistent on any scale */
+    double d[2], R[4];
+    for (int i = 0; i < 2; ++i) {
+        d[i] = (a.T[0] * e[i][0] + a.T[1] * e[i][1] + a.T[2] * e[i][2]) / den;
+        for (int j = 0; j < 2; ++j)
+            R[i * 2 + j] = e[i][0] * f[j][0] + e[i][1] * f[j][1] + e[i][2] * f[j][2];
+    }
+    const double Cp[4] = {a.cov[0], a.cov[1], a.cov[5], a.cov[6]};
+    double C[4];
+    for (int i = 0; i < 2; ++i)
+        for (int j = 0; j < 2; ++j) {
+            double v = 0;
+            for (int k = 0; k < 2; ++k)
+                for (int l = 0; l < 2; ++l)
+                    v += R[i * 2 + k] * Cp[k * 2 + l] * R[j * 2 + l];
+            C[i * 2 + j] = v + out->cov[i * 5 + j];
+        }
+    const double det = C[0] * C[3] - C[1] * C[2];
+    if (!(det > 0) || !(C[0] > 0))
+        return FM_OK;
+    const double stat =
+        (C[3] * d[0] * d[0] - (C[1] + C[2]) * d[0] * d[1] + C[0] * d[1] * d[1]) / det;
+    out->pixel_check = stat;
+    if (stat > FM_PIXEL_CHECK_LIMIT) {
+        out->flags |= FM_FLAG_INCONSISTENT;
+        out->alternatives[0] = a;
+        out->n_alternatives = 1;
+    }
+    return FM_OK;
+}
+
+/* the pixel fit refined from out->T: three rounds of Tukey weights and the
+ * weighted ML_2 refinement (general.c), its covariance and delta */
+static fm_status pixel_fit(fm_plan *p, const fm_motion *out, fm_alternative *a)
+{
+    fm_motion px;
+    memset(&px, 0, sizeof px);
+    memcpy(px.T, out->T, sizeof px.T);
+    memcpy(px.omega, out->omega, sizeof px.omega);
+    double E = 0, n = 0, Es = 0, ws[3];
+    fm_status s = FM_OK;
+    for (int round = 0; round < 3 && s == FM_OK; ++round) {
+        int evals = 0, conv = 0;
+        /* on every n-th row only (the coarse objective, given_t.c) */
+        if ((s = pixel_weights(p, px.T, px.omega)) != FM_OK ||
+            (s = fm__ml2_refine(p, p->wts, 1, 0.0, 0.0, 2, px.T, &E, &evals, &conv)) != FM_OK)
+            break;
+        s = fm__given_t_ex(p, px.T, 1, 1, 0.0, 0.0, 1, p->wts, &E, px.omega, &n, NULL);
+    }
+    /* then one Gauss-Newton step on the whole field (from so near the
+     * minimum it lands on it to second order) */
+    double step[5], e1[3], e2[3];
+    int ok = 0;
+    if (s == FM_OK && (s = pixel_weights(p, px.T, px.omega)) == FM_OK)
+        s = fm__gauss_newton_step(p, px.T, px.omega, p->wts, step, &ok);
+    if (s == FM_OK && ok && fabs(step[0]) + fabs(step[1]) < 0.1) {
+        fm__tangent_basis(px.T, e1, e2);
+        double nn = 0;
+        for (int i = 0; i < 3; ++i) {
+            px.T[i] += step[0] * e1[i] + step[1] * e2[i];
+            px.omega[i] += step[2 + i];
+            nn += px.T[i] * px.T[i];
+        }
+        for (int i = 0; i < 3; ++i)
+            px.T[i] /= sqrt(nn);
+        s = fm__given_t_ex(p, px.T, 1, 1, 0.0, 0.0, 1, p->wts, &E, px.omega, &n, NULL);
+    }
+    /* the estimate's own fit on the same weights, for delta */
+    if (s == FM_OK)
+        s = fm__given_t_ex(p, out->T, 1, 1, 0.0, 0.0, 1, p->wts, &Es, ws, &n, NULL);
+    /* T and -T are one direction: report the one nearer the estimate's */
+    const double dt = px.T[0] * out->T[0] + px.T[1] * out->T[1] + px.T[2] * out->T[2];
+    if (dt < 0)
+        for (int i = 0; i < 3; ++i)
+            px.T[i] = -px.T[i];
+    if (s == FM_OK)
+        s = fm__covariance(p, FM_OBJ_ML2, p->wts, &px);
+    if (s != FM_OK)
+        return s;
+    memset(a, 0, sizeof *a);
+    a->model = FM_MODEL_GENERAL;
+    memcpy(a->T, px.T, sizeof a->T);
+    memcpy(a->omega, px.omega, sizeof a->omega);
+    memcpy(a->cov, px.cov, sizeof a->cov);
+    memcpy(a->tangent, px.tangent, sizeof a->tangent);
+    a->residual = E / fmax(n, 1.0);
+    const double s2 = px.sigma_px * px.sigma_px / (p->camera.fx * p->camera.fy);
+    a->delta = s2 > 0 ? (E - Es) / (fmax(px.kappa, 1.0) * s2) : 0;
+    return FM_OK;
+}
+
+fm_status fm__subspace(fm_plan *p, fm_method method, const fm_moments *m, fm_motion *out)
+{
+    con_sums cs;
+    fm_status s = run_constraints(p, 0.0, 0, 1, &cs);
+    if (s != FM_OK)
+        return s;
+    out->n_constraints = (int64_t)llround(cs.n);
+    double D[9], M1[9], vals[3], vecs[9], Mi[9];
+    fm__sym3_unpack(cs.D, D);
+    if ((s = check_constraints(p, &cs, m, D)) != FM_OK)
+        return s;
     noise_matrix(p, &cs, M1);
     /* noise variance in pixels^2 from the data, when the caller gave none:
      * E[whitened D] = M^-1/2 D M^-1/2 + sigma^2 I and the first term has a
      * zero eigenvalue (along M^1/2 T), so sigma^2 is estimated by the
      * smallest eigenvalue of the whitened matrix. */
-    double sigma2 = p->options.sigma_n > 0 ? p->options.sigma_n * p->options.sigma_n : -1;
+    const int sigma_known = p->options.sigma_n > 0;
+    double sigma2 = sigma_known ? p->options.sigma_n * p->options.sigma_n : -1;
     double wvals[3], wvecs[9];
     if ((s = whiten(D, M1, Mi, wvals, wvecs)) != FM_OK)
         return s;
     if (sigma2 < 0)
         sigma2 = fmax(wvals[0], 0.0);
     out->sigma_n = sqrt(sigma2);
-    double T[3];
-    switch (method) {
-    case FM_METHOD_SUBSPACE_BIASED:
-    case FM_METHOD_SUBSPACE_OPTIMIZED:
-        if ((s = fm__sym3_eigen(D, vals, vecs)) != FM_OK)
-            return s;
-        break;
-    case FM_METHOD_SUBSPACE_DITHERED: {
+    if (method == FM_METHOD_SUBSPACE_DITHERED) {
         /* dither along s_i with the flow noise level (in normalised units),
          * which makes the flattened noise ellipsoid of tau_i (eq. 7: almost no
          * variance along s_i) roughly spherical, E[D] ~ D + kappa I (eq. 8) */
@@ -271,49 +548,425 @@ fm_status fm__subspace(fm_plan *p, fm_method method, const fm_moments *m, fm_mot
             h = (h ^ bits) * 0x100000001B3ull;
             h ^= h >> 29;
         }
-        if ((s = run_constraints(p, sd, h, &cs)) != FM_OK)
+        if ((s = run_constraints(p, sd, h, 1, &cs)) != FM_OK)
             return s;
         fm__sym3_unpack(cs.D, D);
-        if ((s = fm__sym3_eigen(D, vals, vecs)) != FM_OK)
-            return s;
-        break;
     }
-    case FM_METHOD_SUBSPACE_UNBIASED: {
-        /* Kanatani: D^ = D~ - sum Sigma_tau_i (eq. 10) */
-        double Du[9];
-        for (int i = 0; i < 9; ++i)
-            Du[i] = D[i] - sigma2 * M1[i];
-        if ((s = fm__sym3_eigen(Du, vals, vecs)) != FM_OK)
-            return s;
-        break;
-    }
-    case FM_METHOD_SUBSPACE_WHITENED:
-        memcpy(vals, wvals, sizeof vals);
-        memcpy(vecs, wvecs, sizeof vecs);
-        break;
-    default:
-        return fm__fail(FM_ERR_UNKNOWN_METHOD, "not a subspace method: %d", (int)method);
-    }
+    double T[3];
+    if ((s = estimator(method, D, M1, sigma2, T, vals, vecs)) != FM_OK)
+        return s;
     memcpy(out->eigenvalues, vals, sizeof vals);
     memcpy(out->eigenvectors, vecs, sizeof vecs);
     out->condition = fm__condition(vals);
     if (vals[1] - vals[0] <= 32 * FLT_EPSILON * fabs(vals[2]))
         out->flags |= FM_FLAG_AMBIGUOUS;
-    T[0] = vecs[0]; T[1] = vecs[3]; T[2] = vecs[6];
-    if (method == FM_METHOD_SUBSPACE_WHITENED) {
-        /* back to the original frame, T^ = M^-1/2 T~ (eq. 13), renormalised */
-        const double t[3] = {T[0], T[1], T[2]};
-        for (int i = 0; i < 3; ++i)
-            T[i] = Mi[i * 3] * t[0] + Mi[i * 3 + 1] * t[1] + Mi[i * 3 + 2] * t[2];
-        const double n = sqrt(T[0] * T[0] + T[1] * T[1] + T[2] * T[2]);
-        for (int i = 0; i < 3; ++i)
-            T[i] /= n;
-    }
     if (method == FM_METHOD_SUBSPACE_OPTIMIZED) {
         const double v2[3] = {vecs[1], vecs[4], vecs[7]};
-        return fm__optimize_phi(p, m, T, v2, out);
+        if ((s = fm__optimize_phi(p, m, T, v2, out)) != FM_OK)
+            return s;
+        if ((s = optimized_covariance(p, vals, vecs, NULL, out)) != FM_OK)
+            return s;
+        return pixel_check(p, m, out);
     }
     memcpy(out->T, T, sizeof T);
     out->flags |= FM_FLAG_HAS_T;
-    return fm__finish_with_rotation(p, m, out);
+    if ((s = fm__finish_with_rotation(p, m, out)) != FM_OK)
+        return s;
+    if ((s = subspace_covariance(p, method, D, M1, sigma2, sigma_known, NULL, out)) != FM_OK)
+        return s;
+    return pixel_check(p, m, out);
+}
+
+/* ---- robust subspace estimation (issue 11 item 4) ------------------------
+ * Reweighting pixels cannot make a constraint method robust (a patch that
+ * straddles a moving object is wrong whatever its pixels' weights), so the
+ * constraint vectors themselves are reweighted: by the M-estimator weight of
+ * the normalised residual r_j = tau_j . T / sqrt(T^T M_j T) (tau_j . T is
+ * the constraint's error, of variance sigma^2 T^T M_j T for pixel noise
+ * sigma: r_j is in pixels), with the scale 1.4826 median |r_j|, then D_w =
+ * sum w_j tau_j tau_j^T and M_w = sum w_j M_j go through the method's
+ * estimator and the weights are recomputed from its T, until T settles. The
+ * start is the better (smaller median |r_j|) of the robust general fit's T
+ * (robust.c) and a least-median search over pairs of constraints. A Tukey
+ * pass comes first for Cauchy and Huber, and the constraints it rejects stay
+ * rejected: Huber's weights never reach zero, and as the influence of a
+ * constraint grows with |tau_j| (its leverage) as well as with its residual,
+ * the outlying patches of a region that moves on its own (large tau) pulled
+ * Huber 40-95 degrees away even from Tukey's answer; among Tukey's inliers
+ * the chosen loss only reweights. */
+static double loss_weight(fm_robust loss, double t)
+{
+    /* t = |r| / (c scale), c for 95% efficiency under Gaussian noise
+     * (robust.c's constants: Cauchy 2.3849, Huber 1.345, Tukey 4.6851) */
+    switch (loss) {
+    case FM_ROBUST_CAUCHY: return 1 / (1 + t * t);
+    case FM_ROBUST_HUBER: return t <= 1 ? 1 : 1 / t;
+    default: return t < 1 ? (1 - t * t) * (1 - t * t) : 0;
+    }
+}
+
+static double loss_c(fm_robust loss)
+{
+    return loss == FM_ROBUST_CAUCHY ? 2.3849 : loss == FM_ROBUST_HUBER ? 1.345 : 4.6851;
+}
+
+/* weights of the constraints for T into p->con_w; D_w, M_w (sums). keep:
+ * only the constraints with keep[j] != 0 (NULL: all) get a weight. */
+static void reweight(fm_plan *p, fm_robust loss, const double T[3], const uint8_t *keep,
+                     con_sums *cw)
+{
+    const size_t nc = (size_t)p->ncx * p->ncy;
+    size_t m = 0;
+    for (size_t j = 0; j < nc; ++j) {
+        const float *t = p->tau_host + 4 * j;
+        p->con_r[j] = NAN;
+        if (!(t[3] > 0) || (keep && !keep[j]))
+            continue;
+        double x, y, Mj[9];
+        centre_of(p, j, &x, &y);
+        noise_matrix_at(p, x, y, Mj);
+        const double r = (t[0] * T[0] + t[1] * T[1] + t[2] * T[2]) / sqrt(quad3(Mj, T));
+        p->con_r[j] = (float)r;
+        p->con_sel[m++] = (float)fabs(r);
+    }
+    double scale = m ? 1.4826 * fm__select_kth(p->con_sel, m, m / 2) : 0;
+    if (!(scale > 0))
+        scale = 1e-30; /* an exact fit: any non-zero residual is an outlier */
+    const double cs = loss_c(loss) * scale;
+    memset(cw, 0, sizeof *cw);
+    for (size_t j = 0; j < nc; ++j) {
+        const float *t = p->tau_host + 4 * j;
+        const double r = p->con_r[j];
+        const double w = r == r && (!keep || keep[j]) ? loss_weight(loss, fabs(r) / cs) : 0;
+        p->con_w[j] = (float)w;
+        if (!(w > 0))
+            continue;
+        double x, y;
+        centre_of(p, j, &x, &y);
+        const double a[3] = {t[0], t[1], t[2]};
+        cw->n += w;
+        cw->D[0] += w * a[0] * a[0]; cw->D[1] += w * a[1] * a[1]; cw->D[2] += w * a[2] * a[2];
+        cw->D[3] += w * a[0] * a[1]; cw->D[4] += w * a[1] * a[2]; cw->D[5] += w * a[0] * a[2];
+        cw->sx += w * x; cw->sy += w * y; cw->sxx += w * x * x; cw->syy += w * y * y;
+        cw->sxy += w * x * y;
+    }
+}
+
+/* D = sum w_j tau_j tau_j^T of the vectors in p->tau_host */
+static void weighted_D(const fm_plan *p, const float *wc, double D[9])
+{
+    double packed[6] = {0};
+    for (size_t j = 0; j < (size_t)p->ncx * p->ncy; ++j) {
+        const float *t = p->tau_host + 4 * j;
+        const double w = wc[j];
+        if (!(t[3] > 0) || !(w > 0))
+            continue;
+        packed[0] += w * t[0] * t[0]; packed[1] += w * t[1] * t[1]; packed[2] += w * t[2] * t[2];
+        packed[3] += w * t[0] * t[1]; packed[4] += w * t[1] * t[2]; packed[5] += w * t[0] * t[2];
+    }
+    fm__sym3_unpack(packed, D);
+}
+
+/* the median |r_j| of the valid constraints for direction T (selection in
+ * p->con_sel); HUGE_VAL when none */
+static double median_residual(fm_plan *p, const double T[3])
+{
+    size_t m = 0;
+    for (size_t j = 0; j < (size_t)p->ncx * p->ncy; ++j) {
+        const float *t = p->tau_host + 4 * j;
+        if (!(t[3] > 0))
+            continue;
+        double x, y, Mj[9];
+        centre_of(p, j, &x, &y);
+        noise_matrix_at(p, x, y, Mj);
+        p->con_sel[m++] = (float)fabs((t[0] * T[0] + t[1] * T[1] + t[2] * T[2]) /
+                                      sqrt(quad3(Mj, T)));
+    }
+    return m ? fm__select_kth(p->con_sel, m, m / 2) : HUGE_VAL;
+}
+
+static uint64_t rng_next(uint64_t *s)
+{
+    *s ^= *s >> 12;
+    *s ^= *s << 25;
+    *s ^= *s >> 27;
+    return *s * 2685821657736338717ull;
+}
+
+/* Least median of squares over the constraints: T = tau_a x tau_b (the
+ * direction perpendicular to two constraints, as T . tau = 0 for rigid
+ * flow) for 200 random pairs, and the start T0; the one whose median |r_j|
+ * is smallest wins. So the reweighting starts inside the inliers' basin
+ * even when the pixel-level fit was pulled away (Huber on a quarter of the
+ * image moving on its own). Seeded by the plan's seed: reproducible. */
+static void lmeds_constraints(fm_plan *p, const double T0[3], double T[3])
+{
+    memcpy(T, T0, 3 * sizeof(double));
+    double best = median_residual(p, T0);
+    const size_t nc = (size_t)p->ncx * p->ncy;
+    uint64_t rng = p->options.seed * 0x9E3779B97F4A7C15ull + 0xD1B54A32D192ED03ull;
+    for (int h = 0, tries = 0; h < 200 && tries < 4000; ++tries) {
+        const size_t a = rng_next(&rng) % nc, b = rng_next(&rng) % nc;
+        const float *ta = p->tau_host + 4 * a, *tb = p->tau_host + 4 * b;
+        if (a == b || !(ta[3] > 0) || !(tb[3] > 0))
+            continue;
+        ++h;
+        double c[3] = {(double)ta[1] * tb[2] - (double)ta[2] * tb[1],
+                       (double)ta[2] * tb[0] - (double)ta[0] * tb[2],
+                       (double)ta[0] * tb[1] - (double)ta[1] * tb[0]};
+        const double n = sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]);
+        if (!(n > 0) || !isfinite(n))
+            continue;
+        for (int i = 0; i < 3; ++i)
+            c[i] /= n;
+        const double med = median_residual(p, c);
+        if (med < best) {
+            best = med;
+            memcpy(T, c, sizeof c);
+        }
+    }
+}
+
+/* The pixels for the pixel-level parts (Omega by eq. 14, the optimized
+ * search, the covariance): each pixel takes the verdict of its nearest
+ * constraint centre (kept: w_j > 0); a pixel whose nearest patch gave no
+ * constraint (an invalid pixel in it) keeps the pixel-level verdict of the
+ * robust general fit in inl. inl is updated in place; weights (if not NULL)
+ * gets 1 / 0. */
+static void cell_inliers(const fm_plan *p, const float *flow, const uint8_t *mask,
+                         uint8_t *inl, float *weights)
+{
+    for (int32_t row = 0; row < p->height; ++row) {
+        long cy = lround((double)(row - p->y0) / p->spacing);
+        cy = cy < 0 ? 0 : cy >= p->ncy ? p->ncy - 1 : cy;
+        for (int32_t col = 0; col < p->width; ++col) {
+            long cx = lround((double)(col - p->x0) / p->spacing);
+            cx = cx < 0 ? 0 : cx >= p->ncx ? p->ncx - 1 : cx;
+            const size_t j = (size_t)cy * p->ncx + cx, i = (size_t)row * p->width + col;
+            const uint8_t v = p->tau_host[4 * j + 3] > 0 ? p->con_w[j] > 0 : inl[i];
+            /* the pixel's own validity (kernels/common.cl's fm_flow_valid): a
+             * pixel between the patches may be invalid although its nearest
+             * patch is not (fuzz_api: weight 1 at an invalid pixel) */
+            const float u = flow[2 * i], vv = flow[2 * i + 1];
+            const int valid = fabsf(u) <= 1e9f && fabsf(vv) <= 1e9f; /* false for NaN */
+            inl[i] = v && valid && (!mask || mask[i]);
+            if (weights)
+                weights[i] = inl[i];
+        }
+    }
+}
+
+/* The cells are coarse: a cell at the edge of a region that moves on its
+ * own carries a row or column of its pixels (3.5% of the mover, which moved
+ * Omega by 4e-3 rad/frame). So the pixels of the kept cells are screened by
+ * their own residual for T and Omega (eq. 14 on the current pixels): kept
+ * where |e| <= 2.53 x 1.4826 median |e| (Tukey weight >= 0.5, the pixel
+ * verdict of robust.c), twice. Uses robust.c's host buffers (res_host,
+ * sample), which the robust path has allocated. Leaves the field bound with
+ * the final pixels and their moments in *m. */
+static fm_status refine_pixels(fm_plan *p, const float *flow, const uint8_t *mask,
+                               uint8_t *inl, float *weights, const double T[3], fm_moments *m)
+{
+    const size_t npix = (size_t)p->width * p->height;
+    fm_status s = FM_OK;
+    for (int round = 0; round < 2 && s == FM_OK; ++round) {
+        double E, n, w[3];
+        fm_jac_sums js;
+        if ((s = fm__given_t(p, T, 1, &E, w, &n, NULL)) != FM_OK ||
+            (s = fm__plan_bind(p, flow, mask)) != FM_OK ||
+            (s = fm__jacobian_sums(p, FM_OBJ_ML2, T, w, NULL, &js, NULL)) != FM_OK)
+            break;
+        cl_int err = clEnqueueReadBuffer(p->queue, p->cov_res, CL_TRUE, 0, npix * sizeof(float),
+                                         p->res_host, 0, NULL, NULL);
+        if (err != CL_SUCCESS) {
+            s = fm__fail_cl(err, "reading the residual image");
+            break;
+        }
+        size_t k = 0;
+        for (size_t i = 0; i < npix; ++i)
+            if (inl[i] && p->res_host[i] == p->res_host[i])
+                p->sample[k++] = fabsf(p->res_host[i]);
+        if (k < 6)
+            break;
+        const float lim = (float)(2.53 * 1.4826 * fm__select_kth(p->sample, k, k / 2));
+        /* the cells' pixels within the limit (pixels next to the focus of
+         * expansion, NaN residual, keep the cell's verdict) */
+        for (size_t i = 0; i < npix; ++i) {
+            const float r = p->res_host[i];
+            if (inl[i] && r == r && !(fabsf(r) <= lim))
+                inl[i] = 0;
+            if (weights)
+                weights[i] = inl[i];
+        }
+        if ((s = fm__plan_bind(p, flow, inl)) == FM_OK)
+            s = fm__pass_moments(p, &p->field, 1, m);
+    }
+    return s;
+}
+
+fm_status fm__subspace_robust(fm_plan *p, fm_method method, const float *flow,
+                              const uint8_t *mask, uint8_t *inliers, float *weights,
+                              fm_robust loss, const double T0[3], fm_motion *out)
+{
+    fm_moments m;
+    con_sums cs;
+    fm_status s = fm__plan_bind(p, flow, mask);
+    if (s == FM_OK)
+        s = fm__pass_moments(p, &p->field, 1, &m);
+    if (s == FM_OK)
+        s = run_constraints(p, 0.0, 0, 1, &cs);
+    double D[9], M1[9], Mi[9], wvals[3], wvecs[9], vals[3], vecs[9];
+    if (s == FM_OK) {
+        fm__sym3_unpack(cs.D, D);
+        s = check_constraints(p, &cs, &m, D);
+    }
+    const int sigma_known = p->options.sigma_n > 0;
+    double sigma2 = sigma_known ? p->options.sigma_n * p->options.sigma_n : -1;
+    if (s == FM_OK) {
+        noise_matrix(p, &cs, M1);
+        s = whiten(D, M1, Mi, wvals, wvecs);
+    }
+    if (s != FM_OK) {
+        fm__plan_unbind(p);
+        return s;
+    }
+    /* IRLS on the constraints from the better of two starts; subspace-
+     * optimized and -dithered iterate with the whitened estimator (the
+     * search, or the dithering, follows once, with the final weights) */
+    const fm_method inner = method == FM_METHOD_SUBSPACE_OPTIMIZED ||
+                                    method == FM_METHOD_SUBSPACE_DITHERED
+                                ? FM_METHOD_SUBSPACE_WHITENED
+                                : method;
+    double T[3], Mw[9] = {0}, Dw[9] = {0};
+    lmeds_constraints(p, T0, T);
+    const fm_robust passes[2] = {FM_ROBUST_TUKEY, loss};
+    const int npass = loss == FM_ROBUST_TUKEY ? 1 : 2;
+    int iters = 0;
+    con_sums cw;
+    for (int pass = 0; pass < npass && s == FM_OK; ++pass) {
+        if (pass == 1) /* what the Tukey pass rejected stays rejected */
+            for (size_t j = 0; j < (size_t)p->ncx * p->ncy; ++j)
+                p->con_keep[j] = p->con_w[j] > 0;
+        for (int it = 0; it < 50; ++it) {
+            reweight(p, passes[pass], T, pass ? p->con_keep : NULL, &cw);
+            ++iters;
+            if (cw.n < 3) {
+                s = fm__fail(FM_ERR_TOO_FEW_CONSTRAINTS,
+                             "robust subspace estimation: fewer than 3 constraint vectors "
+                             "keep a weight (%.3g in all)", cw.n);
+                break;
+            }
+            fm__sym3_unpack(cw.D, Dw);
+            noise_matrix(p, &cw, Mw);
+            double s2 = sigma2;
+            if (!sigma_known) {
+                if ((s = whiten(Dw, Mw, Mi, wvals, wvecs)) != FM_OK)
+                    break;
+                s2 = fmax(wvals[0], 0.0);
+            }
+            double Tn[3];
+            if ((s = estimator(inner, Dw, Mw, s2, Tn, vals, vecs)) != FM_OK)
+                break;
+            double dot = Tn[0] * T[0] + Tn[1] * T[1] + Tn[2] * T[2];
+            if (dot < 0) {
+                for (int i = 0; i < 3; ++i)
+                    Tn[i] = -Tn[i];
+                dot = -dot;
+            }
+            memcpy(T, Tn, sizeof T);
+            if (1 - dot < 1e-14)
+                break;
+        }
+    }
+    /* the final estimate: the method's own, unweighted, on the constraints
+     * the reweighting kept (weight > 0), so that the constraint-level
+     * covariance (unit weights, [EB] section 3) describes it */
+    if (s == FM_OK) {
+        const size_t nc = (size_t)p->ncx * p->ncy;
+        for (size_t j = 0; j < nc; ++j)
+            p->con_keep[j] = p->con_w[j] > 0;
+        memset(&cw, 0, sizeof cw);
+        for (size_t j = 0; j < nc; ++j) {
+            const float *t = p->tau_host + 4 * j;
+            p->con_w[j] = p->con_keep[j] ? 1.f : 0.f;
+            if (!p->con_keep[j])
+                continue;
+            double x, y;
+            centre_of(p, j, &x, &y);
+            cw.n += 1;
+            cw.D[0] += (double)t[0] * t[0]; cw.D[1] += (double)t[1] * t[1];
+            cw.D[2] += (double)t[2] * t[2]; cw.D[3] += (double)t[0] * t[1];
+            cw.D[4] += (double)t[1] * t[2]; cw.D[5] += (double)t[0] * t[2];
+            cw.sx += x; cw.sy += y; cw.sxx += x * x; cw.syy += y * y; cw.sxy += x * y;
+        }
+        fm__sym3_unpack(cw.D, Dw);
+        noise_matrix(p, &cw, Mw);
+    }
+    /* the final matrices: those of the last weights */
+    if (s == FM_OK && !sigma_known) {
+        s = whiten(Dw, Mw, Mi, wvals, wvecs);
+        sigma2 = fmax(wvals[0], 0.0);
+    }
+    if (s == FM_OK && method == FM_METHOD_SUBSPACE_DITHERED) {
+        /* dither with the noise of the inliers (the full field's estimate
+         * carries the outliers), then D of the dithered vectors with the
+         * final weights */
+        const double sd = sqrt(sigma2) / sqrt(p->camera.fx * p->camera.fy);
+        uint64_t h = p->options.seed ^ 0x9E3779B97F4A7C15ull;
+        for (int i = 0; i < 6; ++i) {
+            uint64_t bits;
+            memcpy(&bits, &cs.D[i], sizeof bits);
+            h = (h ^ bits) * 0x100000001B3ull;
+            h ^= h >> 29;
+        }
+        con_sums cd;
+        if ((s = run_constraints(p, sd, h, 1, &cd)) == FM_OK)
+            weighted_D(p, p->con_w, Dw);
+    }
+    if (s == FM_OK)
+        s = estimator(method, Dw, Mw, sigma2, T, vals, vecs);
+    if (s != FM_OK) {
+        fm__plan_unbind(p);
+        return s;
+    }
+    size_t used = 0;
+    for (size_t j = 0; j < (size_t)p->ncx * p->ncy; ++j)
+        used += p->con_w[j] > 0;
+    out->n_constraints = (int64_t)used;
+    out->sigma_n = sqrt(sigma2);
+    memcpy(out->eigenvalues, vals, sizeof vals);
+    memcpy(out->eigenvectors, vecs, sizeof vecs);
+    out->condition = fm__condition(vals);
+    if (vals[1] - vals[0] <= 32 * FLT_EPSILON * fabs(vals[2]))
+        out->flags |= FM_FLAG_AMBIGUOUS;
+    /* pixel level on the pixels of the kept constraints */
+    cell_inliers(p, flow, mask, inliers, weights);
+    if ((s = fm__plan_bind(p, flow, inliers)) == FM_OK)
+        s = fm__pass_moments(p, &p->field, 1, &m);
+    if (s == FM_OK && m.n_valid >= 6)
+        s = refine_pixels(p, flow, mask, inliers, weights, T, &m);
+    if (s == FM_OK && m.n_valid < 6)
+        s = fm__fail(FM_ERR_TOO_FEW_CONSTRAINTS, "robust estimation kept %lld pixel(s)",
+                     (long long)m.n_valid);
+    out->n_valid = m.n_valid;
+    if (s == FM_OK && method == FM_METHOD_SUBSPACE_OPTIMIZED) {
+        /* v1, v2 of the reweighted D (T = v1 now) */
+        const double v2[3] = {vecs[1], vecs[4], vecs[7]};
+        s = fm__optimize_phi(p, &m, T, v2, out);
+        if (s == FM_OK)
+            s = optimized_covariance(p, vals, vecs, p->con_w, out);
+        out->iterations += iters;
+    } else if (s == FM_OK) {
+        memcpy(out->T, T, sizeof T);
+        out->flags |= FM_FLAG_HAS_T;
+        s = fm__finish_with_rotation(p, &m, out);
+        if (s == FM_OK)
+            s = subspace_covariance(p, method, Dw, Mw, sigma2, sigma_known, p->con_w, out);
+        out->iterations = iters;
+    }
+    /* on the kept pixels (bound as the mask) */
+    if (s == FM_OK)
+        s = pixel_check(p, &m, out);
+    fm__plan_unbind(p);
+    return s;
 }

@@ -6,10 +6,11 @@ typedef enum fm_status {
     FM_ERR_NO_PLATFORM = 6, FM_ERR_NO_DEVICE = 7, FM_ERR_BUILD_FAILED = 8,
     FM_ERR_OUT_OF_MEMORY = 9, FM_ERR_OPENCL = 10, FM_ERR_LAPACK = 11,
     FM_ERR_UNKNOWN_METHOD = 12, FM_ERR_DEVICE_UNSUPPORTED = 13,
-    FM_ERR_TOO_FEW_CONSTRAINTS = 14
+    FM_ERR_TOO_FEW_CONSTRAINTS = 14, FM_ERR_FORKED = 15
 } fm_status;
-typedef enum fm_method { ... } fm_method;
+typedef enum fm_method { FM_METHOD_AUTO = 20, ... } fm_method;
 
+const char *fm_version(void);
 const char *fm_status_string(fm_status status);
 const char *fm_last_error(void);
 int32_t fm_last_cl_error(void);
@@ -25,6 +26,7 @@ typedef struct fm_options {
     double sigma_n;
     uint64_t seed;
     int32_t max_iterations;
+    int32_t pixel_check;
     ...;
 } fm_options;
 void fm_options_init(fm_options *options);
@@ -36,6 +38,22 @@ void fm_options_init(fm_options *options);
 #define FM_FLAG_CONVERGED ...
 #define FM_FLAG_SWAPPED ...
 #define FM_FLAG_WEAK_TRANSLATION ...
+#define FM_FLAG_INCONSISTENT ...
+
+typedef enum fm_model {
+    FM_MODEL_NONE = 0, FM_MODEL_ROTATION = 1, FM_MODEL_TRANSLATION = 2, FM_MODEL_GENERAL = 3
+} fm_model;
+const char *fm_model_name(fm_model model);
+#define FM_MAX_ALTERNATIVES ...
+typedef struct fm_alternative {
+    fm_model model;
+    double T[3], omega[3];
+    double cov[25];
+    double tangent[6];
+    double residual;
+    double delta;
+    ...;
+} fm_alternative;
 
 typedef struct fm_motion {
     fm_method method;
@@ -51,6 +69,15 @@ typedef struct fm_motion {
     double sigma_n;
     double translation_evidence;
     int32_t iterations;
+    fm_model model;
+    double cov[25];
+    double tangent[6];
+    double T_sigma_deg;
+    double sigma_px;
+    double kappa;
+    double pixel_check;
+    int32_t n_alternatives;
+    fm_alternative alternatives[4];
     ...;
 } fm_motion;
 
@@ -99,6 +126,9 @@ typedef struct fm_hs_options {
     int32_t warps;
     int32_t median;
     double omega;
+    double alpha_level_factor;
+    double smooth_eps;
+    double data_eps;
     ...;
 } fm_hs_options;
 void fm_hs_options_init(fm_hs_options *options);
@@ -109,3 +139,16 @@ void fm_flow_plan_destroy(fm_flow_plan *plan);
 int32_t fm_flow_plan_levels(const fm_flow_plan *plan);
 fm_status fm_flow_plan_run(fm_flow_plan *plan, const float *frame0, const float *frame1,
                            float *flow_out);
+#define FM_FLOW_NEAR_REACH ...
+#define FM_FLOW_FEW_LEVELS ...
+typedef struct fm_flow_report {
+    int32_t levels;
+    int32_t levels_auto;
+    double reach;
+    double max_flow;
+    double near_fraction;
+    uint32_t flags;
+    int32_t runs;
+    ...;
+} fm_flow_report;
+fm_status fm_flow_plan_report(const fm_flow_plan *plan, fm_flow_report *out);

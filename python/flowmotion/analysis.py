@@ -129,6 +129,9 @@ def _flow_arrays(flow, camera, mask):
     if f.ndim != 3 or f.shape[2] != 2 or f.dtype.kind != "f":
         raise ValueError(f"flow must be a float array of shape (H, W, 2), got {f.dtype} "
                          f"{f.shape}")
+    if camera.dist:  # as the library: the pinhole resampling (flowmotion.distortion)
+        from .distortion import undistort_flow
+        f, camera, mask = undistort_flow(f, camera, mask), camera.pinhole, None
     f = f.astype(np.float64)
     h, w = f.shape[:2]
     valid = np.all(np.isfinite(f), axis=-1) & np.all(np.abs(f) <= 1e9, axis=-1)
@@ -489,6 +492,10 @@ def crlb(camera: Camera, width: int, height: int, T, omega, depth, sigma, mask=N
     against the depths). Vectorised over the pixels."""
     if not isinstance(camera, Camera):
         raise TypeError(f"camera must be a flowmotion.Camera, got {camera!r}")
+    if camera.dist:
+        raise ValueError("crlb is for the pinhole model: give camera.pinhole and, as mask, "
+                         "the pinhole pixels a distorted camera's flow fills "
+                         "(flowmotion.distortion.undistortion(camera, width, height).valid)")
     for name, v in (("width", width), ("height", height)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"{name} must be a positive integer, got {v!r}")

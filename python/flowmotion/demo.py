@@ -77,7 +77,7 @@ def main(argv=None) -> int:
             flow = flow + rng.normal(0.0, sigma, flow.shape)
         flow = flow.astype(np.float32)
         print(f"\n{scene}: true T = {fmt(T, '.5f')}, true omega = {fmt(omega, '.6f')} rad/frame")
-        for method in methods:
+        for method in (*methods, "auto"):  # auto: the default, which chooses the model
             try:
                 plan.estimate(flow, method=method)  # first call: PoCL compiles the kernels
                 t0 = time.perf_counter()
@@ -92,6 +92,11 @@ def main(argv=None) -> int:
             if m.has_rotation:
                 err = np.max(np.abs(m.omega - np.asarray(omega)))
                 parts.append(f"omega = {fmt(m.omega, '.6f')}  max error {err:.1e} rad/frame")
+            if method == "auto":
+                told = f"model {m.model}"
+                if m.has_translation:
+                    told += f", T_sigma {m.T_sigma_deg:.1e} deg"
+                parts.insert(0, told)
             print(f"  {method:18s} " + "; ".join(parts) +
                   f"  (condition {m.condition:.3g}, {m.n_valid} px, {ms:.1f} ms)")
     plan.close()

@@ -51,6 +51,15 @@ class LapackError(FlowmotionError, RuntimeError):
     """A LAPACKE routine reported failure."""
 
 
+class ForkError(FlowmotionError, RuntimeError):
+    """This process was forked (multiprocessing's "fork" start method) after
+    its parent had initialised OpenCL: PoCL cannot run in such a child (it
+    hangs), so every flowmotion call there raises this at once. Start the
+    workers with the "spawn" or "forkserver" start method instead."""
+
+    code = 15
+
+
 # fm_status value -> exception class (MemoryError is raised for 9)
 _BY_CODE = {
     1: InvalidArgumentError,  # NULL argument: a wrapper bug if it ever appears
@@ -66,4 +75,5 @@ _BY_CODE = {
     12: UnknownMethodError,
     13: NoDeviceError,
     14: TooFewConstraintsError,
+    15: ForkError,  # FM_ERR_FORKED: the C library's own fork detection
 }

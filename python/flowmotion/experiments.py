@@ -4,6 +4,7 @@ Tables 1-3 beside ours, and a noise sweep.
     python -m flowmotion.experiments earnshaw-table1   [--trials 1000] [--depth uniform:2:4] ...
     python -m flowmotion.experiments earnshaw-table2-3 [--trials 1000] ...
     python -m flowmotion.experiments noise-sweep       [--trials 200] [--fov 30,60] ...
+    python -m flowmotion.experiments calibration       [--trials 500] [--scenes 8] [--size 64]
 
 Every experiment prints a table; --csv F and --json F write the numbers,
 --plot F.png a figure (needs matplotlib; skipped with a message if absent).
@@ -32,6 +33,8 @@ import numpy as np
 
 import flowmotion
 from . import analysis, synth
+from .io import atomic_write
+from .viz import save_figure
 
 NOSWAP = "optimized-noswap"
 
@@ -218,6 +221,18 @@ def run_trials(plan, fields, methods, grid: _Grid):
                     results.append(optimize_no_swap(plan, f, grid))
                 except flowmotion.FlowmotionError:
                     results.append(None)
+        elif m == "auto":
+            # auto may answer "no translation" (model rotation or none, T = 0):
+            # its T is then that of its best alternative with a T (listed
+            # when the data cannot tell them apart), and the answer counts in
+            # "no_t"; no T at all is a failed trial
+            r["no_t"] = np.zeros(n, bool)
+            results = []
+            for i, e in enumerate(_batch(plan, fields, m)):
+                if e is not None and not e.has_translation:
+                    r["no_t"][i] = True
+                    e = next((a for a in e.alternatives if a.has_translation), None)
+                results.append(None if e is None else (e.T, e.omega, False))
         else:
             results = [None if e is None else (e.T, e.omega, e.swapped)
                        for e in _batch(plan, fields, m)]
@@ -238,6 +253,8 @@ def summarise(r, T_true, omega_true):
     row = {"trials": int(len(ok)), "failed": int((~ok).sum()),
            "swaps": int(r["swapped"][ok].sum()),
            "ms_per_trial": 1e3 * r["seconds"] / max(len(ok), 1)}
+    if "no_t" in r:
+        row["no_t"] = int(r["no_t"].sum())
     if n == 0:
         return row
     mean = Ts.mean(axis=0)
@@ -274,8 +291,9 @@ def run_configuration(ctx, scene, methods, trials, rng, sigma_known=True, **plan
                 total = part
             else:
                 for m in methods:
-                    for key in ("T", "omega", "swapped", "failed"):
-                        total[m][key] = np.concatenate([total[m][key], part[m][key]])
+                    for key in ("T", "omega", "swapped", "failed", "no_t"):
+                        if key in part[m]:
+                            total[m][key] = np.concatenate([total[m][key], part[m][key]])
                     total[m]["seconds"] += part[m]["seconds"]
     return {m: summarise(total[m], scene.T, scene.omega) for m in methods}
 
@@ -305,7 +323,7 @@ def _flat(row):
 
 def write_outputs(args, payload):
     if args.json:
-        with open(args.json, "w") as fh:
+        with atomic_write(args.json, "w") as fh:
             json.dump(payload, fh, indent=1)
         print(f"wrote {args.json}")
     if args.csv:
@@ -313,7 +331,7 @@ def write_outputs(args, payload):
         keys = []
         for r in rows:
             keys += [k for k in r if k not in keys]
-        with open(args.csv, "w", newline="") as fh:
+        with atomic_write(args.csv, "w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=keys)
             w.writeheader()
             w.writerows(rows)
@@ -420,7 +438,7 @@ def exp_table1(args):
             fig.suptitle(f"Bias of the mean translation estimate ([EB] 4.1); depth "
                          f"{args.depth}", fontsize=10)
             fig.tight_layout()
-            fig.savefig(args.plot, dpi=110)
+            save_figure(fig, args.plot, dpi=110)
             print(f"wrote {args.plot}")
     return payload
 
@@ -548,108 +566,382 @@ def exp_table23(args):
                          f"depth {args.depth}", fontsize=10)
             ax.legend(fontsize=8)
             fig.tight_layout()
-            fig.savefig(args.plot, dpi=110)
+            save_figure(fig, args.plot, dpi=110)
             print(f"wrote {args.plot}")
     return payload
 
 
+PURE_TRANSLATION = {"bh-translation", "bh-translation-wz", "bh-translation-uv", "bh-lagrange"}
+
+
+def auto_versus_best(rows, methods):
+    """Per configuration: auto's RMS angular error over that of the best
+    fixed method (the lowest RMS among the others run). Returns a list of
+    dicts (size, fov, T_angle_deg, noise, auto, best, best_method, ratio,
+    no_t)."""
+    out = []
+    keys = sorted({(r["size"], r["fov"], r["T_angle_deg"], r["noise"]) for r in rows})
+    for key in keys:
+        sel = {r["method"]: r for r in rows
+               if (r["size"], r["fov"], r["T_angle_deg"], r["noise"]) == key}
+        if "auto" not in sel or sel["auto"].get("angle_rms_deg") is None:
+            continue
+        fixed = [(sel[m]["angle_rms_deg"], m) for m in methods
+                 if m != "auto" and m in sel and sel[m].get("angle_rms_deg") is not None]
+        if not fixed:
+            continue
+        best, bm = min(fixed)
+        a = sel["auto"]["angle_rms_deg"]
+        out.append({"size": key[0], "fov": key[1], "T_angle_deg": key[2], "noise": key[3],
+                    "auto": a, "best": best, "best_method": bm,
+                    "ratio": a / best if best > 0 else math.inf,
+                    "no_t": sel["auto"].get("no_t", 0), "trials": sel["auto"]["trials"]})
+    return out
+
+
 def exp_noise_sweep(args):
-    levels = args.noise or [0.01, 0.02, 0.05, 0.1, 0.2]
+    levels = args.noise or [0.01, 0.02, 0.05, 0.1, 0.2, 0.3]
     methods = args.methods or [m for m in flowmotion.METHODS if m != "bh-rotation"]
     omega = np.asarray(args.omega, float)
     ctx = flowmotion.default_context()
     t_start = time.perf_counter()
     rows = []
-    pure = {"bh-translation", "bh-translation-wz", "bh-translation-uv", "bh-lagrange"}
-    print(f"noise sweep: {args.size} x {args.size} px, Omega = ({_v(omega, '.3f')}) rad/frame, "
-          f"{args.mask_size} x {args.mask_size} mask, S = {args.spacing}, {args.trials} trials "
-          "per point")
+    pure = PURE_TRANSLATION
+    sizes = args.size or [64, 30]
+    print(f"noise sweep: {', '.join(f'{n} x {n}' for n in sizes)} px, Omega = "
+          f"({_v(omega, '.3f')}) rad/frame, {args.mask_size} x {args.mask_size} mask, "
+          f"S = {args.spacing}, {args.trials} trials per point")
     print(_settings_line(args.depth, args.seed, args.sigma == "known"))
     if np.any(omega != 0):
         print("(*: assumes Omega = 0, so its error here includes the unmodelled rotation)")
+    if "auto" in methods:
+        print("(auto: when it answers a model without translation (rotation, none), its T is "
+              "that of its best listed alternative with one; 'no T' counts those answers)")
     ci = 0
-    for fov in args.fov:
-        cam = flowmotion.Camera.from_fov(args.size, args.size, fov)
-        for ang in args.angles:
-            T = np.array([-math.sin(math.radians(ang)), 0.0, math.cos(math.radians(ang))])
-            for rho in levels:
-                ci += 1
-                sc = synth.scene(args.size, args.size, cam, T=T, omega=omega, depth=args.depth,
-                                 rho=rho, rng=args.seed)
-                res = run_configuration(ctx, sc, methods, args.trials,
-                                        np.random.default_rng((args.seed, ci)),
-                                        sigma_known=args.sigma == "known",
-                                        spacing=args.spacing, mask_size=args.mask_size)
-                rms = None
-                if sc.sigma[0] > 0:
-                    rms = analysis.crlb(cam, sc.width, sc.height, sc.T, sc.omega, sc.depth,
-                                        sc.sigma[0]).rms_angle_deg
-                for m in methods:
-                    rows.append({"experiment": "noise-sweep", "method": m, "fov": fov,
-                                 "T_angle_deg": ang, "noise": rho, "sigma_px": sc.sigma[0],
-                                 **res[m]})
-                rows.append({"experiment": "noise-sweep", "method": "crlb", "fov": fov,
-                             "T_angle_deg": ang, "noise": rho, "sigma_px": sc.sigma[0],
-                             "angle_rms_deg": rms})
+    for size in sizes:
+        for fov in args.fov:
+            cam = flowmotion.Camera.from_fov(size, size, fov)
+            for ang in args.angles:
+                T = np.array([-math.sin(math.radians(ang)), 0.0, math.cos(math.radians(ang))])
+                for rho in levels:
+                    ci += 1
+                    sc = synth.scene(size, size, cam, T=T, omega=omega, depth=args.depth,
+                                     rho=rho, rng=args.seed)
+                    res = run_configuration(ctx, sc, methods, args.trials,
+                                            np.random.default_rng((args.seed, ci)),
+                                            sigma_known=args.sigma == "known",
+                                            spacing=args.spacing, mask_size=args.mask_size)
+                    rms = None
+                    if sc.sigma[0] > 0:
+                        rms = analysis.crlb(cam, sc.width, sc.height, sc.T, sc.omega,
+                                            sc.depth, sc.sigma[0]).rms_angle_deg
+                    base = {"experiment": "noise-sweep", "size": size, "fov": fov,
+                            "T_angle_deg": ang, "noise": rho, "sigma_px": sc.sigma[0]}
+                    for m in methods:
+                        rows.append({**base, "method": m, **res[m]})
+                    rows.append({**base, "method": "crlb", "angle_rms_deg": rms})
+                    if args.progress:
+                        print(f"  [{size} px, FOV {fov:g}, T {ang:g} deg, noise {rho:g}: "
+                              f"{time.perf_counter() - t_start:.0f} s]", flush=True)
     elapsed = time.perf_counter() - t_start
     for key, title in (("angle_rms_deg", "RMS angular error (deg), beside the CRLB's"),
                        ("error", "bias: |normalised mean - T| (the Error column of [EB] Table 1)")):
         print(f"\n{title}")
-        for fov in args.fov:
-            for ang in args.angles:
-                print(f"  FOV {fov:g} deg, T {ang:g} deg off-axis; noise " +
-                      " ".join(f"{100 * r:7.0f}%" for r in levels))
-                for m in methods + (["crlb"] if key == "angle_rms_deg" else []):
-                    vals = []
-                    for rho in levels:
-                        r = next(r for r in rows if r["method"] == m and r["fov"] == fov
-                                 and r["T_angle_deg"] == ang and r["noise"] == rho)
-                        v = r.get(key)
-                        vals.append("    fail" if v is None else f"{v:8.4f}")
-                    name = ("CRLB (rms)" if m == "crlb" else m) + ("*" if m in pure and
-                                                                np.any(omega != 0) else "")
-                    print(f"    {name:22s}" + " ".join(vals))
+        for size in sizes:
+            for fov in args.fov:
+                for ang in args.angles:
+                    print(f"  {size} x {size} px, FOV {fov:g} deg, T {ang:g} deg off-axis; noise " +
+                          " ".join(f"{100 * r:7.0f}%" for r in levels))
+                    for m in methods + (["crlb"] if key == "angle_rms_deg" else []):
+                        vals = []
+                        for rho in levels:
+                            r = next(r for r in rows if r["method"] == m and r["size"] == size
+                                     and r["fov"] == fov and r["T_angle_deg"] == ang
+                                     and r["noise"] == rho)
+                            v = r.get(key)
+                            vals.append("    fail" if v is None else f"{v:8.4f}")
+                        name = ("CRLB (rms)" if m == "crlb" else m) + (
+                            "*" if m in pure and np.any(omega != 0) else "")
+                        print(f"    {name:22s}" + " ".join(vals))
+    comparison = auto_versus_best(rows, methods) if "auto" in methods else []
+    if comparison:
+        print("\nauto against the best fixed method (RMS angular error, deg; ratio > 1.10 "
+              "marked !)")
+        print(f"  {'size':>4s} {'FOV':>4s} {'T':>6s} {'noise':>6s} {'auto':>8s} {'best':>8s}  "
+              f"{'ratio':>6s}  {'no T':>5s}  best method")
+        for c in comparison:
+            mark = "!" if c["ratio"] > 1.10 else " "
+            print(f"  {c['size']:4d} {c['fov']:4g} {c['T_angle_deg']:6.2f} "
+                  f"{100 * c['noise']:5.0f}% {c['auto']:8.3f} {c['best']:8.3f}  "
+                  f"{c['ratio']:6.2f}{mark} {c['no_t']:5d}  {c['best_method']}")
     print(f"\ntotal {elapsed:.1f} s")
     payload = {"experiment": "noise-sweep", "seconds": elapsed,
                "settings": {"trials": args.trials, "depth": args.depth, "seed": args.seed,
                             "sigma": args.sigma, "spacing": args.spacing,
                             "mask_size": args.mask_size, "noise": levels, "fov": args.fov,
-                            "angles": args.angles, "omega": omega.tolist(), "size": args.size},
-               "rows": rows}
+                            "angles": args.angles, "omega": omega.tolist(), "size": sizes},
+               "rows": rows, "auto_versus_best": comparison}
     write_outputs(args, payload)
     if args.plot:
         plt = _pyplot()
         if plt is not None:
-            fig, axes = plt.subplots(len(args.angles), len(args.fov), squeeze=False,
-                                     figsize=(5.2 * len(args.fov), 4.0 * len(args.angles)),
+            panels = [(size, ang) for size in sizes for ang in args.angles]
+            fig, axes = plt.subplots(len(panels), len(args.fov), squeeze=False,
+                                     figsize=(5.2 * len(args.fov), 4.0 * len(panels)),
                                      sharex=True)
-            for i, ang in enumerate(args.angles):
+            for i, (size, ang) in enumerate(panels):
                 for j, fov in enumerate(args.fov):
                     ax = axes[i][j]
                     colours = plt.get_cmap("tab20").colors
                     for k, m in enumerate(methods + ["crlb"]):
                         sel = [r for r in rows if r["method"] == m and r["fov"] == fov
-                               and r["T_angle_deg"] == ang]
+                               and r["T_angle_deg"] == ang and r["size"] == size]
                         ys = [np.nan if r.get("angle_rms_deg") is None else r["angle_rms_deg"]
                               for r in sel]
-                        style = dict(color="k", ls="--", lw=1.5) if m == "crlb" else dict(
-                            color=colours[(2 * k) % 20 + (2 * k) // 20], marker="o", ms=3,
-                            lw=1, ls=":" if m in pure and np.any(omega != 0) else "-")
+                        if m == "crlb":
+                            style = dict(color="k", ls="--", lw=1.5)
+                        elif m == "auto":
+                            style = dict(color="k", marker="s", ms=4, lw=2)
+                        else:
+                            style = dict(color=colours[(2 * k) % 20 + (2 * k) // 20], marker="o",
+                                         ms=3, lw=1, ls=":" if m in pure and np.any(omega != 0)
+                                         else "-")
                         ax.plot([100 * r["noise"] for r in sel], ys, label=(
                             "CRLB" if m == "crlb" else m + ("*" if m in pure and
                                                          np.any(omega != 0) else "")), **style)
                     ax.set_xscale("log")
                     ax.set_yscale("log")
                     ax.xaxis.set_major_formatter(plt.FuncFormatter(lambda v, _: f"{v:g}"))
-                    ax.set_title(f"FOV {fov:g} deg, T {ang:g} deg off-axis", fontsize=10)
+                    ax.set_title(f"{size} px, FOV {fov:g} deg, T {ang:g} deg off-axis",
+                                 fontsize=10)
                     ax.set_xlabel("noise, % of mean flow length")
                     ax.set_ylabel("RMS angular error (deg)")
             axes[0][-1].legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.0, 1.0))
-            fig.suptitle(f"{args.size} x {args.size} px, depth {args.depth}, Omega = "
-                         f"({_v(omega, 'g')}), {args.trials} trials per point" +
-                         ("; *: assumes Omega = 0" if np.any(omega != 0) else ""), fontsize=9)
+            fig.suptitle(f"depth {args.depth}, Omega = ({_v(omega, 'g')}), {args.trials} trials "
+                         "per point" + ("; *: assumes Omega = 0" if np.any(omega != 0) else ""),
+                         fontsize=9)
             fig.tight_layout()
-            fig.savefig(args.plot, dpi=110)
+            save_figure(fig, args.plot, dpi=110)
+            print(f"wrote {args.plot}")
+    return payload
+
+# ---------------------------------------------------------------------------
+# Calibration of the covariance (issue 11 item 2)
+CHI2_2_95 = 5.991   # chi-square, 2 degrees of freedom: the 95% quantile
+CHI2_2_50 = 1.386   # ... and the median
+# (FOV deg, T off-axis deg, noise kind, rho): a half fraction of the 2^4
+# design, each FOV x angle pair with both noise kinds and both levels
+CALIBRATION_SCENES = ((30, 0, "gauss", 0.01), (30, 30, "laplace", 0.05),
+                      (60, 0, "laplace", 0.01), (60, 30, "gauss", 0.05),
+                      (30, 0, "laplace", 0.05), (30, 30, "gauss", 0.01),
+                      (60, 0, "gauss", 0.05), (60, 30, "laplace", 0.01))
+# the methods whose 95% cone the issue asks to hold the truth in 93-97%
+CALIBRATED = tuple(m for m in ("auto", "bh-ml2", "subspace-whitened", "subspace-optimized")
+                   if m in flowmotion.METHODS)
+
+
+def _chi2_2k_cdf(x, k):
+    """P(chi-square with 2k degrees of freedom <= x)."""
+    term, tot = 1.0, 1.0
+    for j in range(1, k):
+        term *= (x / 2) / j
+        tot += term
+    return 1.0 - math.exp(-x / 2) * tot
+
+
+def noncentral_coverage(lam, x=CHI2_2_95):
+    """P(chi'^2_2(lam) <= x): the coverage of the cone when the estimate is
+    off by a bias b with b^T C^-1 b = lam (Poisson mixture of central
+    chi-squares)."""
+    tot, w, k = 0.0, math.exp(-lam / 2), 0
+    while k < 400:
+        tot += w * _chi2_2k_cdf(x, k + 1)
+        k += 1
+        w *= (lam / 2) / k
+        if k > lam and w < 1e-12:
+            break
+    return tot
+
+
+def cone_statistic(m, T_true, bias=None):
+    """d^T C_TT^-1 d for one estimate m (a Motion): d = the gnomonic
+    coordinates of the true T in the tangent plane of the estimate
+    (Motion.tangent's columns), C_TT = Motion.cov[:2, :2]. ``bias``: a
+    3-vector (predicted mean - truth) removed first. inf when the estimate
+    is on the wrong hemisphere or carries no usable covariance."""
+    E, C = m.tangent, m.cov
+    if E is None or C is None:
+        return math.inf
+    T = np.asarray(m.T, float)
+    c = float(T @ T_true)
+    if not c > 0:
+        return math.inf
+    d = E.T @ T_true / c
+    if bias is not None:
+        d = d + E.T @ bias
+    Ctt = np.asarray(C, float)[:2, :2]
+    try:
+        return float(d @ np.linalg.solve(Ctt, d))
+    except np.linalg.LinAlgError:
+        return math.inf
+
+
+def calibration_scene(fov, angle, kind, rho, trials, seed, *, size=64, methods=None,
+                      omega=(-0.05, 0.0, -0.1), depth="uniform:2:4", spacing=8, mask_size=7,
+                      ctx=None, predict_bias=True):
+    """``trials`` noisy copies of one scene (one depth draw, fresh noise per
+    trial; ``kind`` "gauss" or "laplace" with the std sigma = rho x mean flow
+    length on u and v) through every method. Returns (scene, rows): a row
+    per method with the coverage of the 95% and 50% cones, the mean
+    reported T_sigma_deg, the rms actual angular error and, for
+    subspace-whitened, the predicted bias of [EB] 3.5 (flowmotion.analysis,
+    Gaussian noise of the same sigma) and the coverage with it removed."""
+    ctx = ctx or flowmotion.default_context()
+    methods = list(methods or [m for m in flowmotion.METHODS if m != "bh-rotation"])
+    cam = flowmotion.Camera.from_fov(size, size, fov)
+    a = math.radians(angle)
+    T = np.array([-math.sin(a), 0.0, math.cos(a)])
+    sc = synth.scene(size, size, cam, T=T, omega=omega, depth=depth, rho=rho, rng=seed)
+    sig = float(sc.sigma[0])
+    rng = np.random.default_rng((seed, int(fov), int(angle), kind == "laplace", int(1e4 * rho)))
+    bias = None
+    if predict_bias and "subspace-whitened" in methods:
+        pred = analysis.predict(sc.clean, cam, sig, "whitened", T=sc.T, spacing=spacing,
+                                mask_size=mask_size)
+        bias = pred.mean - sc.T
+    stats = {m: [] for m in methods}
+    sds = {m: [] for m in methods}
+    errs = {m: [] for m in methods}
+    stats_b = []
+    t_used = {m: 0.0 for m in methods}
+    with ctx.plan(size, size, cam, spacing=spacing, mask_size=mask_size) as plan:
+        for start in range(0, trials, 100):
+            n = min(100, trials - start)
+            if kind == "gauss":
+                noise = rng.standard_normal((n,) + sc.clean.shape) * sig
+            elif kind == "laplace":
+                noise = rng.laplace(0.0, sig / math.sqrt(2), (n,) + sc.clean.shape)
+            else:
+                raise ValueError(f"noise kind must be 'gauss' or 'laplace', got {kind!r}")
+            fields = (sc.clean + noise).astype(np.float32)
+            for meth in methods:
+                t0 = time.perf_counter()
+                res = _batch(plan, fields, meth)
+                t_used[meth] += time.perf_counter() - t0
+                for r in res:
+                    if r is None:
+                        stats[meth].append(math.inf)
+                        sds[meth].append(math.nan)
+                        errs[meth].append(math.nan)
+                        continue
+                    stats[meth].append(cone_statistic(r, sc.T))
+                    sds[meth].append(r.T_sigma_deg)
+                    errs[meth].append(math.degrees(math.acos(min(1.0, max(-1.0, float(
+                        np.asarray(r.T) @ sc.T))))))
+                    if meth == "subspace-whitened" and bias is not None:
+                        stats_b.append(cone_statistic(r, sc.T, bias))
+    rows = []
+    for meth in methods:
+        st = np.array(stats[meth])
+        sd = np.array(sds[meth])
+        er = np.array(errs[meth])
+        ok = np.isfinite(er)
+        row = {"experiment": "calibration", "method": meth, "fov": fov, "T_angle_deg": angle,
+               "noise_kind": kind, "noise": rho, "sigma_px": sig, "trials": trials,
+               "failed": int((~ok).sum()), "coverage95": float(np.mean(st <= CHI2_2_95)),
+               "coverage50": float(np.mean(st <= CHI2_2_50)),
+               "T_sigma_deg_rms": float(np.sqrt(np.nanmean(sd ** 2))) if ok.any() else None,
+               "angle_rms_deg": float(np.sqrt(np.nanmean(er ** 2))) if ok.any() else None,
+               "ms_per_trial": 1e3 * t_used[meth] / trials}
+        if meth == "subspace-whitened" and bias is not None:
+            E = analysis.tangent_basis(sc.T)
+            b = E.T @ bias
+            # the bias against the reported covariance's mean size: lam = b^T C^-1 b
+            # with C ~ (T_sigma rms)^2 / 2 I (the reported cone's average)
+            s2 = (math.radians(row["T_sigma_deg_rms"]) ** 2 / 2 if row["T_sigma_deg_rms"]
+                  else math.nan)
+            lam = float(b @ b / s2) if s2 > 0 else math.nan
+            row.update({"bias_deg": math.degrees(float(np.linalg.norm(b))),
+                        "bias_lambda": lam,
+                        "coverage95_bias_predicted": noncentral_coverage(lam)
+                        if math.isfinite(lam) else None,
+                        "coverage95_bias_removed": float(np.mean(np.array(stats_b) <= CHI2_2_95)),
+                        "coverage50_bias_removed": float(np.mean(np.array(stats_b) <= CHI2_2_50))})
+        rows.append(row)
+    return sc, rows
+
+
+def exp_calibration(args):
+    methods = args.methods or [m for m in flowmotion.METHODS if m != "bh-rotation"]
+    omega = np.asarray(args.omega, float)
+    args.size = args.size[0] if args.size else 64  # one side for every scene
+    ctx = flowmotion.default_context()
+    t_start = time.perf_counter()
+    rows = []
+    print(f"calibration of Motion.cov: {args.size} x {args.size} px, Omega = "
+          f"({_v(omega, '.3f')}) rad/frame, depth {synth.describe_depth(args.depth)} (one draw "
+          f"per scene, seed {args.seed}), {args.trials} trials per scene, sigma estimated by "
+          "every method")
+    print(f"coverage = the fraction of trials whose 95% cone (d^T C_TT^-1 d <= {CHI2_2_95}) "
+          f"holds the true T; binomial sd at 95%: "
+          f"{100 * math.sqrt(0.95 * 0.05 / args.trials):.1f} points")
+    for fov, ang, kind, rho in CALIBRATION_SCENES[:args.scenes]:
+        sc, part = calibration_scene(fov, ang, kind, rho, args.trials, args.seed,
+                                     size=args.size, methods=methods, omega=tuple(omega),
+                                     depth=args.depth, spacing=args.spacing,
+                                     mask_size=args.mask_size, ctx=ctx)
+        rows += part
+        print(f"\nFOV {fov} deg, T {ang} deg off-axis, {kind} noise {100 * rho:g}% "
+              f"(sigma {sc.sigma[0]:.3f} px)")
+        print(f"    {'method':22s} {'cov95':>6s} {'cov50':>6s} {'T_sigma':>8s} {'rms err':>8s}"
+              f" {'ratio':>6s} {'fail':>5s}")
+        for r in part:
+            ratio = (r["angle_rms_deg"] / r["T_sigma_deg_rms"]
+                     if r["T_sigma_deg_rms"] else math.nan)
+            mark = " *" if r["method"] in CALIBRATED else ""
+            print(f"    {r['method'] + mark:22s} {100 * r['coverage95']:6.1f} "
+                  f"{100 * r['coverage50']:6.1f} {r['T_sigma_deg_rms'] or math.nan:8.4f} "
+                  f"{r['angle_rms_deg'] or math.nan:8.4f} {ratio:6.2f} {r['failed']:5d}")
+            if "bias_deg" in r:
+                print(f"      whitened: predicted bias ([EB] 3.5) {r['bias_deg']:.4f} deg, "
+                      f"lambda {r['bias_lambda']:.3f} -> predicted coverage "
+                      f"{100 * r['coverage95_bias_predicted']:.1f}%; with the bias removed "
+                      f"{100 * r['coverage95_bias_removed']:.1f}% (50%: "
+                      f"{100 * r['coverage50_bias_removed']:.1f}%)")
+    elapsed = time.perf_counter() - t_start
+    print("\n* the methods the issue asks to be calibrated (93-97%); cov95 / cov50: coverage of "
+          "the 95% / 50% cones (%); T_sigma: rms reported T_sigma_deg; rms err: rms angle to the "
+          "true T (deg); ratio = rms err / T_sigma (1 when calibrated)")
+    print(f"total {elapsed:.1f} s")
+    payload = {"experiment": "calibration", "seconds": elapsed,
+               "settings": {"trials": args.trials, "depth": args.depth, "seed": args.seed,
+                            "spacing": args.spacing, "mask_size": args.mask_size,
+                            "omega": omega.tolist(), "size": args.size,
+                            "scenes": [list(s) for s in CALIBRATION_SCENES[:args.scenes]]},
+               "rows": rows}
+    write_outputs(args, payload)
+    if args.plot:
+        plt = _pyplot()
+        if plt is not None:
+            scenes = CALIBRATION_SCENES[:args.scenes]
+            fig, ax = plt.subplots(figsize=(max(6.0, 1.1 * len(scenes) + 3), 4.2))
+            ax.axhspan(93, 97, color="0.9", label="93-97%")
+            colours = plt.get_cmap("tab20").colors
+            for k, meth in enumerate(methods):
+                ys = [100 * next(r["coverage95"] for r in rows if r["method"] == meth and
+                                 (r["fov"], r["T_angle_deg"], r["noise_kind"], r["noise"]) == sc)
+                      for sc in scenes]
+                ax.plot(range(len(scenes)), ys, marker="o" if meth in CALIBRATED else ".",
+                        lw=2 if meth in CALIBRATED else 0.8, color=colours[k % 20], label=meth)
+            ax.set_xticks(range(len(scenes)))
+            ax.set_xticklabels([f"FOV {f}\nT {a} deg\n{kd} {100 * r:g}%"
+                                for f, a, kd, r in scenes], fontsize=7)
+            ax.set_ylabel("95% cone holds the true T (% of trials)")
+            ax.set_title(f"Calibration of Motion.cov: {args.size} x {args.size} px, "
+                         f"{args.trials} trials per scene", fontsize=10)
+            ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+            fig.tight_layout()
+            save_figure(fig, args.plot, dpi=110)
             print(f"wrote {args.plot}")
     return payload
 
@@ -663,12 +955,164 @@ def exp_yosemite(args):
     return payload
 
 
+def exp_yosemite_pairs(args):
+    """Issue 11's done-when: each consecutive pair of the Yosemite frames ->
+    horn_schunck (defaults) -> estimate on the full frame with each method
+    (default auto; the fixed ones robust Tukey): the angle to the data
+    README's T and T_sigma_deg."""
+    from . import flow as fmflow
+    from . import io as fio
+    from . import yosemite
+
+    frames = sorted((yosemite.find_data(args.data) / "frames").glob("yos*.pgm"))
+    if len(frames) < 2:
+        raise SystemExit("the Yosemite frames (frames/yos*.pgm) were not found")
+    cam = flowmotion.Camera(324.2, 324.2, 157.5, 125.5)
+    T_ref = np.array([-0.0046, -0.1721, 0.9851])
+    T_ref /= np.linalg.norm(T_ref)
+    methods = args.methods or ["auto"]
+    ctx = flowmotion.default_context()
+    rows = []
+    t0 = time.perf_counter()
+    for a, b in zip(frames[:-1], frames[1:]):
+        flow = fmflow.horn_schunck(fio.read_gray(a), fio.read_gray(b), context=ctx)
+        with ctx.plan(flow.shape[1], flow.shape[0], cam) as plan:
+            for m in methods:
+                est = plan.estimate(flow, method=m, robust=None if m == "auto" else "tukey")
+                err = math.degrees(math.acos(min(1.0, abs(float(np.dot(est.T, T_ref))))))
+                rows.append({"pair": f"{a.stem}->{b.stem}", "method": m, "model": est.model,
+                             "error_deg": err, "T_sigma_deg": est.T_sigma_deg,
+                             "sigma_px": est.sigma_px, "kappa": est.kappa})
+                print(f"{a.stem} -> {b.stem}  {m:18s} error {err:6.3f} deg  T_sigma_deg "
+                      f"{est.T_sigma_deg:6.3f}  model {est.model}  kappa {est.kappa:.0f}",
+                      flush=True)
+    summary = {}
+    for m in methods:
+        e = np.array([r["error_deg"] for r in rows if r["method"] == m])
+        p9 = [r["error_deg"] for r in rows if r["method"] == m and r["pair"] == "yos09->yos10"]
+        summary[m] = {"median": float(np.median(e)), "max": float(e.max()),
+                      "pair_09_10": p9[0] if p9 else None}
+        print(f"{m}: median {summary[m]['median']:.3f} deg, largest {summary[m]['max']:.3f}"
+              + (f", pair 09 -> 10 {p9[0]:.3f}" if p9 else ""))
+    payload = {"experiment": "yosemite-pairs", "seconds": time.perf_counter() - t0,
+               "rows": rows, "summary": summary}
+    write_outputs(args, payload)
+    return payload
+
+
+MODELS = ("none", "rotation", "translation", "general")
+
+
+def model_choice_fields(model, fov, rho, trials, seed, size=64, depth="uniform:2:4",
+                        T=(-0.4472136, 0.0, 0.8944272), omega=(-0.05, 0.0, -0.1)):
+    """``trials`` noisy fields of one true motion model on a seeded scene:
+    "none" (zero flow), "rotation" (Omega only), "translation" (T only) or
+    "general" (both; T 26.6 deg off the axis, Omega of [EB] 4.1). The noise
+    (Gaussian, on u and v) has the same sigma for every model: rho x the
+    mean flow length of the general motion. Returns (camera, true T or
+    None, sigma, float32 fields)."""
+    cam = flowmotion.Camera.from_fov(size, size, fov)
+    zr = synth.parse_depth(depth)(cam, size, size, np.random.default_rng(seed))
+    general = synth.motion_field(cam, size, size, T, omega, zr)
+    sigma = rho * float(np.hypot(general[..., 0], general[..., 1]).mean())
+    zero = (0.0, 0.0, 0.0)
+    clean = {"none": np.zeros_like(general),
+             "rotation": synth.motion_field(cam, size, size, zero, omega, zr),
+             "translation": synth.motion_field(cam, size, size, T, zero, zr),
+             "general": general}[model]
+    rng = np.random.default_rng((seed, MODELS.index(model), int(fov), int(1e4 * rho)))
+    fields = (clean + rng.standard_normal((trials,) + clean.shape) * sigma).astype(np.float32)
+    return cam, (np.asarray(T) if model in ("translation", "general") else None), sigma, fields
+
+
+def exp_model_choice(args):
+    """auto's model choice (issue 11 item 1): the confusion matrix of the
+    true model (none, rotation, translation, general) against auto's answer,
+    per field of view and noise level; of the wrong answers, how many are
+    flagged ambiguous with the true model among the alternatives; the angle
+    to the true T when the answer has one."""
+    levels = args.noise or [0.01, 0.05, 0.2]
+    ctx = flowmotion.default_context()
+    size = args.size[0] if args.size else 64
+    t0 = time.perf_counter()
+    rows = []
+    print(f"model choice of auto: {size} x {size} px, depth {synth.describe_depth(args.depth)}, "
+          f"{args.trials} trials per true model; noise sigma = rho x the mean flow of the "
+          f"general motion (the same for every model)")
+    for fov in args.fov:
+        for rho in levels:
+            print(f"\nFOV {fov:g} deg, noise {100 * rho:g}%: true model -> answers "
+                  f"({' / '.join(MODELS)}), rms angle of T when answered with one")
+            for model in MODELS:
+                cam, T, sigma, fields = model_choice_fields(model, fov, rho, args.trials,
+                                                            args.seed, size, args.depth)
+                counts = dict.fromkeys(MODELS, 0)
+                errs = []
+                named = 0  # wrong answers flagged ambiguous with the true model an alternative
+                with ctx.plan(size, size, cam) as plan:
+                    for f in fields:
+                        m = plan.estimate(f, method="auto")
+                        counts[m.model] += 1
+                        if m.model != model and m.ambiguous and \
+                                any(a.model == model for a in m.alternatives):
+                            named += 1
+                        if T is not None and m.has_translation:
+                            errs.append(math.degrees(math.acos(min(1.0, abs(float(
+                                np.dot(m.T, T) / np.linalg.norm(T)))))))
+                rms = float(np.sqrt(np.mean(np.square(errs)))) if errs else None
+                rows.append({"experiment": "model-choice", "fov": fov, "noise": rho,
+                             "sigma_px": sigma, "true_model": model, "trials": args.trials,
+                             **{f"answered_{k}": v for k, v in counts.items()},
+                             "correct": counts[model] / args.trials,
+                             "wrong_but_named": named, "T_rms_deg": rms})
+                wrong = args.trials - counts[model]
+                print(f"    {model:12s} " + " ".join(f"{counts[k]:4d}" for k in MODELS) +
+                      f"   correct {100 * counts[model] / args.trials:5.1f}%" +
+                      (f" (wrong: {named} of {wrong} flagged ambiguous with it an alternative)"
+                       if wrong else "") +
+                      (f"   T rms {rms:.3f} deg" if rms is not None else ""), flush=True)
+    elapsed = time.perf_counter() - t0
+    print(f"total {elapsed:.1f} s")
+    payload = {"experiment": "model-choice", "seconds": elapsed,
+               "settings": {"trials": args.trials, "size": size, "depth": args.depth,
+                            "seed": args.seed, "fov": args.fov, "noise": levels},
+               "rows": rows}
+    write_outputs(args, payload)
+    if args.plot:
+        plt = _pyplot()
+        if plt is not None:
+            confs = sorted({(r["fov"], r["noise"]) for r in rows})
+            fig, ax = plt.subplots(figsize=(max(6.0, 0.9 * len(confs) + 3), 4.0))
+            width = 0.8 / len(MODELS)
+            for k, model in enumerate(MODELS):
+                ys = [100 * next(r["correct"] for r in rows if r["true_model"] == model and
+                                 (r["fov"], r["noise"]) == c) for c in confs]
+                ax.bar([i + (k - 1.5) * width for i in range(len(confs))], ys, width,
+                       label=f"true {model}")
+            ax.set_xticks(range(len(confs)))
+            ax.set_xticklabels([f"FOV {f:g}\n{100 * n:g}%" for f, n in confs], fontsize=7)
+            ax.set_ylabel("auto answers the true model (% of trials)")
+            ax.set_ylim(0, 105)
+            ax.set_title(f"Model choice of auto: {size} x {size} px, "
+                         f"{synth.describe_depth(args.depth)}", fontsize=9)
+            ax.legend(fontsize=7, loc="lower left")
+            fig.tight_layout()
+            save_figure(fig, args.plot, dpi=110)
+            print(f"wrote {args.plot}")
+    return payload
+
+
 EXPERIMENTS = {"earnshaw-table1": exp_table1, "earnshaw-table2-3": exp_table23,
-               "noise-sweep": exp_noise_sweep, "yosemite": exp_yosemite}
+               "noise-sweep": exp_noise_sweep, "yosemite": exp_yosemite,
+               "yosemite-pairs": exp_yosemite_pairs,
+               "calibration": exp_calibration, "model-choice": exp_model_choice}
 DEFAULTS = {"earnshaw-table1": {"trials": 1000, "spacing": 8},
             "earnshaw-table2-3": {"trials": 1000, "spacing": 4},
             "noise-sweep": {"trials": 200, "spacing": 8},
-            "yosemite": {"trials": 2, "spacing": 32}}
+            "yosemite": {"trials": 2, "spacing": 32},
+            "yosemite-pairs": {"trials": 2, "spacing": 8},
+            "calibration": {"trials": 500, "spacing": 8},
+            "model-choice": {"trials": 50, "spacing": 8}}
 
 
 def _floats(text):
@@ -676,6 +1120,16 @@ def _floats(text):
         return [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}")
+
+
+def _ints(text):
+    try:
+        vals = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}")
+    if not vals or any(v < 8 for v in vals):
+        raise argparse.ArgumentTypeError(f"expected image sides of at least 8 pixels, got {text!r}")
+    return vals
 
 
 def _methods(text):
@@ -704,7 +1158,7 @@ def main(argv=None) -> int:
     ap.add_argument("--trials", type=int, help="trials per configuration "
                     "(default 1000; 200 for noise-sweep)")
     ap.add_argument("--noise", type=_floats, help="noise level(s) rho, comma-separated "
-                    "(default 0.05,0.1 / 0.05 / 0.01,0.02,0.05,0.1,0.2)")
+                    "(default 0.05,0.1 / 0.05 / 0.01,0.02,0.05,0.1,0.2,0.3)")
     ap.add_argument("--depth", type=_depth, default="uniform:2:4",
                     help="depth model (default uniform:2:4)")
     ap.add_argument("--seed", type=int, default=1, help="seed of the scenes and noise")
@@ -715,28 +1169,46 @@ def main(argv=None) -> int:
     ap.add_argument("--mask-size", type=int, default=7)
     ap.add_argument("--methods", type=_methods, help="comma-separated methods "
                     f"(library methods and {NOSWAP})")
-    ap.add_argument("--fov", type=_floats, default=[30.0, 60.0],
+    ap.add_argument("--fov", type=_floats, default=[10.0, 15.0, 30.0, 60.0],
                     help="noise-sweep: horizontal fields of view, degrees")
     ap.add_argument("--angles", type=_floats, default=[0.0, 26.565],
                     help="noise-sweep: angles of T from the optical axis, degrees")
     ap.add_argument("--omega", type=_floats, default=[-0.05, 0.0, -0.1],
                     help="noise-sweep: rotation, rad/frame (default the [EB] 4.1 value)")
-    ap.add_argument("--size", type=int, default=64, help="noise-sweep: image side, pixels")
+    ap.add_argument("--size", type=_ints, default=None,
+                    help="image sides, pixels, comma-separated (noise-sweep: default 64,30; "
+                         "calibration: the first, default 64)")
+    ap.add_argument("--progress", action="store_true",
+                    help="noise-sweep: print the time after each configuration")
+    ap.add_argument("--scenes", type=int, default=len(CALIBRATION_SCENES),
+                    help=f"calibration: how many of its {len(CALIBRATION_SCENES)} scenes")
     ap.add_argument("--data", help="yosemite: the data folder (default: shared/data/yosemite "
                     "here or above, or $FLOWMOTION_YOSEMITE)")
     ap.add_argument("--csv", help="write the rows as CSV")
     ap.add_argument("--json", help="write settings and rows as JSON")
-    ap.add_argument("--plot", help="write a PNG figure (needs matplotlib)")
+    ap.add_argument("--plot", help="write a figure, PNG or the format of the name (.jpg, "
+                    ".pdf, .svg, ...; needs matplotlib)")
     args = ap.parse_args(argv)
     for key, val in DEFAULTS[args.name].items():
         if getattr(args, key) is None:
             setattr(args, key, val)
     if args.trials < 2:
         ap.error("--trials must be at least 2")
+    if not 1 <= args.scenes <= len(CALIBRATION_SCENES):
+        ap.error(f"--scenes must be between 1 and {len(CALIBRATION_SCENES)}")
     if len(args.omega) != 3:
         ap.error("--omega takes three comma-separated numbers")
     if any(r < 0 for r in (args.noise or [])):
         ap.error("--noise levels must be >= 0")
+    if args.plot:  # a format matplotlib cannot write fails now, not after the run
+        try:
+            from .viz import figure_format
+
+            figure_format(args.plot)
+        except ImportError:
+            pass  # the run goes on and says that the figure is skipped
+        except ValueError as exc:
+            ap.error(f"--plot: {exc}")
     EXPERIMENTS[args.name](args)
     return 0
 

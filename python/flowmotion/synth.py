@@ -32,7 +32,8 @@ from ._core import Camera
 
 __all__ = ["Scene", "MovingRegion", "motion_field", "uniform_depth", "loguniform_depth",
            "plane_depth", "terrain_depth", "parse_depth", "describe_depth", "noise_sigma", "scene",
-           "earnshaw_scene", "EARNSHAW_T", "EARNSHAW_OMEGA"]
+           "earnshaw_scene", "EARNSHAW_T", "EARNSHAW_OMEGA", "PathSequence", "path_sequence",
+           "natural_texture", "moved_texture_pair"]
 
 # [EB] section 4.1: T = (-10, 0, 20) cm/s normalised, Omega = (-0.05, 0, -0.1)
 EARNSHAW_T = np.array([-10.0, 0.0, 20.0]) / math.sqrt(500.0)
@@ -138,22 +139,9 @@ def plane_depth(camera, width, height, normal=(0.0, 0.0, 1.0), distance=3.0) -> 
     return 1.0 / denom
 
 
-def terrain_depth(camera, width, height, *, altitude=1.0, pitch_deg=8.0, amplitude=0.35,
-                  wavelength=3.0, octaves=4, max_distance=60.0, rng=None) -> np.ndarray:
-    """Depth of a height field seen by a camera flying over it, pitched down
-    by ``pitch_deg`` from the horizontal: a sum of ``octaves`` random-phase
-    sinusoid pairs (wavelength halving, amplitude halving per octave) around
-    ground level ``altitude`` below the camera. Rays that miss the ground
-    within ``max_distance`` (the sky above the horizon) get depth +inf.
-    Each ray is marched in 64 steps over the height band and refined by 40
-    bisections, vectorised over the pixels."""
-    width, height = _size(width, height)
-    if not (0 < amplitude < altitude):
-        raise ValueError("terrain amplitude must be positive and below the altitude "
-                         f"(the camera must fly above every hill), got {amplitude} vs {altitude}")
-    if not (wavelength > 0 and max_distance > altitude and octaves >= 1):
-        raise ValueError("need wavelength > 0, max_distance > altitude, octaves >= 1")
-    g = _rng(rng)
+def _terrain_waves(g, amplitude, wavelength, octaves):
+    """The random sinusoids of a terrain: a list of (amplitude, kx, kz,
+    phase) and the largest height they reach (``hmax``)."""
     # amplitudes sum to < 1 over the octaves: sum 2^-k / norm
     amps = np.array([0.5 ** k for k in range(int(octaves))])
     amps *= amplitude / (2.0 * amps.sum())  # two sinusoids per octave
@@ -164,27 +152,30 @@ def terrain_depth(camera, width, height, *, altitude=1.0, pitch_deg=8.0, amplitu
             kk = 2 * math.pi / (wavelength * 0.5 ** k)
             waves.append((amp, kk * math.cos(theta), kk * math.sin(theta),
                           g.uniform(0, 2 * math.pi)))
-    hmax = float(amps.sum() * 2)
+    return waves, float(amps.sum() * 2)
+
+
+def _terrain_cast(dx, dy, dz, origin, waves, hmax, altitude, max_distance):
+    """Ray parameter t of the first hit of the rays origin + t (dx, dy, dz)
+    (world frame: X right, Y down, Z forward; ground at Y = altitude - h(X,
+    Z)) with the terrain, +inf where a ray misses it within ``max_distance``
+    (the sky). The origin must lie above every hill (Y < altitude - hmax).
+    Each ray is marched in 64 steps over the height band and refined by 40
+    bisections, vectorised over the rays."""
+    ox, oy, oz = (float(v) for v in origin)
 
     def ground_minus_ray(t, dx, dy, dz):
-        # world: X right, Y down, Z forward; the ground is at Y = altitude - h
-        X, Y, Zw = t * dx, t * dy, t * dz
+        X, Y, Zw = ox + t * dx, oy + t * dy, oz + t * dz
         h = np.zeros_like(t)
         for amp, kx, kz, ph in waves:
             h += amp * np.sin(kx * X + kz * Zw + ph)
         return (altitude - h) - Y  # > 0 above the ground, <= 0 at or below it
 
-    x, y = _grid(camera, width, height)
-    p = math.radians(pitch_deg)
-    # camera ray (x, y, 1) rotated about the X axis to the world frame
-    dx = x.ravel()
-    dy = (y * math.cos(p) + math.sin(p)).ravel()
-    dz = (-y * math.sin(p) + math.cos(p)).ravel()
     Z = np.full(dx.shape, np.inf)
     down = dy > 0
     # the ray can only meet the ground where altitude - hmax <= Y <= altitude + hmax
-    t0 = np.where(down, (altitude - hmax) / np.where(down, dy, 1.0), np.inf)
-    t1 = np.where(down, (altitude + hmax) / np.where(down, dy, 1.0), np.inf)
+    t0 = np.where(down, (altitude - hmax - oy) / np.where(down, dy, 1.0), np.inf)
+    t1 = np.where(down, (altitude + hmax - oy) / np.where(down, dy, 1.0), np.inf)
     dist = np.sqrt(dx * dx + dy * dy + dz * dz)  # |ray| per unit t
     t1 = np.minimum(t1, max_distance / dist)
     idx = np.nonzero(down & (t0 < t1))[0]
@@ -211,7 +202,38 @@ def terrain_depth(camera, width, height, *, altitude=1.0, pitch_deg=8.0, amplitu
             above = ground_minus_ray(m, ex, ey, ez) > 0
             a = np.where(above, m, a)
             b = np.where(above, b, m)
-        Z[idx[ok]] = 0.5 * (a + b)  # camera z of the point t (x, y, 1) is t
+        Z[idx[ok]] = 0.5 * (a + b)
+    return Z
+
+
+def _check_terrain(amplitude, altitude, wavelength, max_distance, octaves):
+    if not (0 < amplitude < altitude):
+        raise ValueError("terrain amplitude must be positive and below the altitude "
+                         f"(the camera must fly above every hill), got {amplitude} vs {altitude}")
+    if not (wavelength > 0 and max_distance > altitude and octaves >= 1):
+        raise ValueError("need wavelength > 0, max_distance > altitude, octaves >= 1")
+
+
+def terrain_depth(camera, width, height, *, altitude=1.0, pitch_deg=8.0, amplitude=0.35,
+                  wavelength=3.0, octaves=4, max_distance=60.0, rng=None) -> np.ndarray:
+    """Depth of a height field seen by a camera flying over it, pitched down
+    by ``pitch_deg`` from the horizontal: a sum of ``octaves`` random-phase
+    sinusoid pairs (wavelength halving, amplitude halving per octave) around
+    ground level ``altitude`` below the camera. Rays that miss the ground
+    within ``max_distance`` (the sky above the horizon) get depth +inf.
+    Each ray is marched in 64 steps over the height band and refined by 40
+    bisections, vectorised over the pixels."""
+    width, height = _size(width, height)
+    _check_terrain(amplitude, altitude, wavelength, max_distance, octaves)
+    waves, hmax = _terrain_waves(_rng(rng), amplitude, wavelength, octaves)
+    x, y = _grid(camera, width, height)
+    p = math.radians(pitch_deg)
+    # camera ray (x, y, 1) rotated about the X axis to the world frame
+    dx = x.ravel()
+    dy = (y * math.cos(p) + math.sin(p)).ravel()
+    dz = (-y * math.sin(p) + math.cos(p)).ravel()
+    # camera z of the point t (x, y, 1) is t
+    Z = _terrain_cast(dx, dy, dz, (0.0, 0.0, 0.0), waves, hmax, altitude, max_distance)
     return Z.reshape(height, width)
 
 
@@ -422,3 +444,161 @@ def earnshaw_scene(depth="uniform:2:4", rho=None, rng=None, width=64, height=64)
     cam = Camera(160.0, 160.0, 0.5 * (width - 1), 0.5 * (height - 1))
     return scene(width, height, cam, T=EARNSHAW_T, omega=EARNSHAW_OMEGA, depth=depth, rho=rho,
                  rng=rng)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PathSequence:
+    """A camera flying over one terrain along a known path (see
+    :func:`path_sequence`). ``flows`` float32 (N, H, W, 2) with noise,
+    ``clean`` float64; ``depths`` (N + 1, H, W): the z-depth of every
+    frame's pixels in the scene's units (+inf: sky); ``rotations`` (N + 1,
+    3, 3) and ``positions`` (N + 1, 3): camera-to-world poses, world = the
+    first camera's frame (x right, y down, z forward); per pair k (frames
+    k -> k + 1): ``T`` unit (N, 3) and ``speeds`` |v_k| (N,), the body-frame
+    velocity v_k = speeds[k] T[k] held over the frame, and ``omega`` (N, 3)
+    rad/frame; ``sigma`` the noise std (u, v) in pixels."""
+
+    flows: np.ndarray
+    clean: np.ndarray
+    depths: np.ndarray
+    rotations: np.ndarray
+    positions: np.ndarray
+    T: np.ndarray
+    speeds: np.ndarray
+    omega: np.ndarray
+    camera: Camera
+    sigma: tuple
+
+
+def path_sequence(width=160, height=120, camera=None, *, fov=None, velocities, omegas,
+                  altitude=1.0, pitch_deg=30.0, amplitude=0.3, wavelength=3.0, octaves=4,
+                  max_distance=60.0, flow="displacement", rho=None, s=None,
+                  rng=None) -> PathSequence:
+    """Flow fields of a camera moving over a terrain (as :func:`terrain_depth`:
+    random-phase sinusoids around ground level ``altitude`` below the first
+    camera, which is pitched down by ``pitch_deg``), one per pair k with the
+    body-frame velocity ``velocities[k]`` (scene units per frame, (N, 3))
+    and rotation rate ``omegas[k]`` (rad/frame, (N, 3)) held over the frame:
+    the poses compose as g_k+1 = g_k exp(v_k, Omega_k) in SE(3)
+    (:func:`flowmotion.sequence.se3_exp`), every frame's depth is ray-cast
+    from its own pose into the same terrain (so consecutive depth maps are
+    consistent). Flow k: ``flow="displacement"`` (the default) is where
+    each pixel's scene point of frame k appears in frame k+1, minus the
+    pixel (what an optical-flow method measures: exact correspondences,
+    so the instantaneous model of the estimators is a first-order
+    approximation of it); ``flow="instantaneous"`` is the field u = (1/Z_k)
+    A v_k + B Omega_k of frame k ([EB] eq. 1; Z_k in scene units, so |v_k|
+    is in the flow), which the estimators fit exactly but whose x + u is a
+    first-order approximation of the correspondence. Sky pixels move with
+    the rotation only. Noise as :func:`scene` (``rho`` of the mean flow
+    length, per field, or ``s`` f); seeded by ``rng``."""
+    from .sequence import se3_exp
+
+    width, height = _size(width, height)
+    cam = _camera(camera, width, height, fov)
+    g = _rng(rng)
+    vel = np.asarray(velocities, dtype=np.float64)
+    om = np.asarray(omegas, dtype=np.float64)
+    if vel.ndim != 2 or vel.shape[1] != 3 or vel.shape != om.shape or not len(vel):
+        raise ValueError(f"velocities and omegas must both be (N, 3) with N >= 1, got "
+                         f"{vel.shape} and {om.shape}")
+    if not (np.all(np.isfinite(vel)) and np.all(np.isfinite(om))):
+        raise ValueError("velocities and omegas must be finite")
+    speeds = np.linalg.norm(vel, axis=1)
+    if np.any(speeds <= 0):
+        raise ValueError("every velocity must be non-zero (a pair without translation has no "
+                         "scale)")
+    _check_terrain(amplitude, altitude, wavelength, max_distance, octaves)
+    waves, hmax = _terrain_waves(g, amplitude, wavelength, octaves)
+    p = math.radians(pitch_deg)
+    # camera-0 frame -> terrain frame: the rotation about X of terrain_depth
+    M = np.array([[1.0, 0.0, 0.0], [0.0, math.cos(p), math.sin(p)],
+                  [0.0, -math.sin(p), math.cos(p)]])
+    x, y = _grid(cam, width, height)
+    rays = np.stack([x.ravel(), y.ravel(), np.ones(x.size)])  # (3, H W), z = 1
+    Rs, ps = [np.eye(3)], [np.zeros(3)]
+    for v, w in zip(vel, om):
+        dR, dp = se3_exp(v, w)
+        ps.append(ps[-1] + Rs[-1] @ dp)
+        Rs.append(Rs[-1] @ dR)
+    depths = []
+    for R, pos in zip(Rs, ps):
+        origin = M @ pos
+        if not origin[1] < altitude - hmax:
+            raise ValueError(f"the path goes below the hilltops (camera at terrain height "
+                             f"{origin[1]:.3g}, hills reach {altitude - hmax:.3g}): fly higher "
+                             f"or shorter")
+        d = M @ R @ rays  # t (x, y, 1) in camera k: t is camera k's z
+        depths.append(_terrain_cast(d[0], d[1], d[2], origin, waves, hmax, altitude,
+                                    max_distance).reshape(height, width))
+    if flow == "instantaneous":
+        clean = np.stack([motion_field(cam, width, height, v, w, Z)
+                          for v, w, Z in zip(vel, om, depths[:-1])])
+    elif flow == "displacement":
+        clean = np.empty((len(vel), height, width, 2))
+        for k, (v, w) in enumerate(zip(vel, om)):
+            dR, dp = se3_exp(v, w)
+            Z = depths[k].ravel()
+            sky = ~np.isfinite(Z)
+            # X_k+1 = dR^T (X_k - dp); a point at infinity keeps its direction
+            X = np.where(sky, rays, rays * np.where(sky, 1.0, Z))
+            X1 = dR.T @ (X - np.where(sky, 0.0, 1.0)[None, :] * dp[:, None])
+            if np.any(X1[2] <= 0):
+                raise ValueError(f"pair {k}: a scene point passes behind the camera; move "
+                                 f"less per frame")
+            x1, y1 = X1[0] / X1[2], X1[1] / X1[2]
+            clean[k, ..., 0] = ((x1 - rays[0]) * cam.fx).reshape(height, width)
+            clean[k, ..., 1] = ((y1 - rays[1]) * cam.fy).reshape(height, width)
+    else:
+        raise ValueError(f"flow must be 'displacement' or 'instantaneous', got {flow!r}")
+    flows = np.empty(clean.shape, dtype=np.float32)
+    sig = (0.0, 0.0)
+    for k in range(len(vel)):
+        sig = noise_sigma(clean[k], cam, rho=rho, s=s)
+        flows[k] = clean[k] + g.standard_normal(clean[k].shape) * np.asarray(sig)
+    return PathSequence(flows=flows, clean=clean, depths=np.stack(depths),
+                        rotations=np.stack(Rs), positions=np.stack(ps),
+                        T=vel / speeds[:, None], speeds=speeds, omega=om.copy(), camera=cam,
+                        sigma=tuple(float(v) for v in sig))
+
+
+def natural_texture(x, y, seed, waves=160) -> np.ndarray:
+    """A natural-looking random image evaluated exactly at real positions
+    (x, y) (arrays of one shape, pixels): plane waves of periods log-uniform
+    in 4..160 px with amplitudes proportional to the period (a 1/f amplitude
+    spectrum), so that no shift of tens of pixels repeats it. For testing
+    optical flow on frames whose true flow is known exactly."""
+    rng = np.random.default_rng(seed)
+    period = 4.0 * np.exp(rng.uniform(0, np.log(40.0), waves))
+    theta = rng.uniform(0, 2 * np.pi, waves)
+    phase = rng.uniform(0, 2 * np.pi, waves)
+    amp = period / 160 * rng.uniform(0.5, 1.5, waves)
+    k = 2 * np.pi / period
+    out = np.zeros(np.shape(x))
+    for i in range(waves):
+        out += amp[i] * np.sin(k[i] * np.cos(theta[i]) * x + k[i] * np.sin(theta[i]) * y
+                               + phase[i])
+    return out
+
+
+def moved_texture_pair(shape, seed, shift=(0.0, 0.0), zoom=1.0, rot_deg=0.0) -> tuple:
+    """Two frames of ``natural_texture`` (shape = (height, width)): frame0
+    the texture, frame1 it moved by x -> c + zoom R(rot_deg) (x - c) + shift
+    (c the image centre), both rendered exactly. Returns (frame0, frame1,
+    the true (H, W, 2) flow of frame0's pixels, the mask of pixels whose
+    x + flow lies inside the frame: elsewhere frame1 has no match)."""
+    h, w = shape
+    rows, cols = np.mgrid[0:h, 0:w].astype(np.float64)
+    c = np.array([(w - 1) / 2, (h - 1) / 2])
+    a = np.radians(rot_deg)
+    A = zoom * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    Ai = np.linalg.inv(A)
+    dx, dy = cols - c[0] - shift[0], rows - c[1] - shift[1]
+    f0 = natural_texture(cols, rows, seed)
+    f1 = natural_texture(Ai[0, 0] * dx + Ai[0, 1] * dy + c[0],
+                         Ai[1, 0] * dx + Ai[1, 1] * dy + c[1], seed)
+    px, py = cols - c[0], rows - c[1]
+    u = A[0, 0] * px + A[0, 1] * py + c[0] + shift[0] - cols
+    v = A[1, 0] * px + A[1, 1] * py + c[1] + shift[1] - rows
+    inside = (cols + u >= 0) & (cols + u <= w - 1) & (rows + v >= 0) & (rows + v <= h - 1)
+    return f0, f1, np.stack([u, v], -1), inside

@@ -41,6 +41,10 @@ static struct {
 /* live objects created through the library: index by kind */
 enum { FI_MEM, FI_KERNEL, FI_QUEUE, FI_PROGRAM, FI_CONTEXT, FI_KINDS };
 static long fi_live[FI_KINDS];
+/* buffers created (successfully), and of them the read-only wraps of a
+ * caller's array (CL_MEM_USE_HOST_PTR | CL_MEM_READ_ONLY: the binding of
+ * the flow and mask, plan.c) (test_alloc.c) */
+static long fi_buffers_made, fi_buffers_wrapped;
 
 static void fi_arm(int f, long n, cl_int code)
 {
@@ -215,6 +219,11 @@ CL_API_ENTRY cl_mem CL_API_CALL clCreateBuffer(cl_context c, cl_mem_flags flags,
     }
     cl_mem m = real_(c, flags, size, host, err);
     fi_live[FI_MEM] += m != NULL;
+    if (m) {
+        ++fi_buffers_made;
+        if ((flags & CL_MEM_USE_HOST_PTR) && (flags & CL_MEM_READ_ONLY))
+            ++fi_buffers_wrapped;
+    }
     return m;
 }
 

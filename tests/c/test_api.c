@@ -5,7 +5,7 @@
 int main(void)
 {
     /* every status has a distinct, non-empty description */
-    for (int s = 0; s <= FM_ERR_TOO_FEW_CONSTRAINTS; ++s) {
+    for (int s = 0; s <= FM_ERR_FORKED; ++s) {
         const char *a = fm_status_string((fm_status)s);
         CHECK(a && *a && strcmp(a, "unknown status code") != 0);
         for (int t = 0; t < s; ++t)

@@ -31,9 +31,15 @@ int main(void)
     CHECK_STATUS(fm_plan_create(ctx, 1 << 16, 1 << 16, &cam, NULL, &plan),
                  FM_ERR_INVALID_ARGUMENT);
 
-    /* more than the device can allocate (2^31 pixels: a 16 GiB flow buffer;
-     * PoCL's largest allocation here is 8 GiB) */
-    CHECK_STATUS(fm_plan_create(ctx, 1 << 16, 1 << 15, &cam, NULL, &plan), FM_ERR_OUT_OF_MEMORY);
+    /* 2^31 pixels: one more than a cl_int counts (issue 10) */
+    CHECK_STATUS(fm_plan_create(ctx, 1 << 16, 1 << 15, &cam, NULL, &plan),
+                 FM_ERR_INVALID_ARGUMENT);
+    CHECK(plan == NULL && strstr(fm_last_error(), "2^31 - 1") != NULL);
+
+    /* more than the device can allocate (2^31 - 2^15 pixels: a 16 GiB flow
+     * buffer; PoCL's largest allocation here is 8 GiB) */
+    CHECK_STATUS(fm_plan_create(ctx, (1 << 16) - 1, 1 << 15, &cam, NULL, &plan),
+                 FM_ERR_OUT_OF_MEMORY);
     CHECK(plan == NULL);
     CHECK(strstr(fm_last_error(), "exceed") != NULL);
 

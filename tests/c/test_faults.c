@@ -10,7 +10,13 @@
  * for n = 1, 2, ... until the operation makes fewer than n calls of F.
  *
  * The first robust call on a plan, which allocates the robust buffers, needs
- * a fresh plan per fault: test_known_findings.c (K3) sweeps it. */
+ * a fresh plan per fault: test_known_findings.c (K3) sweeps it.
+ *
+ * Reference counts (issue 10): a plan and a flow plan whose context was
+ * destroyed first go through the same sweeps; the context's OpenCL objects
+ * must live exactly as long as its last holder, also when plan creation
+ * fails half-way (each failure releases the reference it took: otherwise the
+ * context would never be freed and the final count would not be zero). */
 #include "test_util.h"
 #include "fault_inject.h"
 
@@ -315,6 +321,89 @@ static void sweep_flow_plan(fm_context *ctx)
     free(got);
 }
 
+/* a context destroyed before its plan and flow plan: they keep it alive
+ * through every fault, and the last of them frees it */
+static void sweep_context_first(const fm_camera *cam, const float *flows3, const uint8_t *mask,
+                                const fm_motion *want)
+{
+    const long base = fi_live_total();
+    fm_context *c = NULL;
+    CHECK_OK(fm_context_create(NULL, &c));
+    fm_plan *p = NULL;
+    fm_flow_plan *fp = NULL;
+    fm_hs_options o;
+    fm_hs_options_init(&o);
+    o.levels = 2;
+    o.iterations = 5;
+    CHECK_OK(fm_plan_create(c, 64, 48, cam, NULL, &p));
+    CHECK_OK(fm_flow_plan_create(c, 40, 32, &o, &fp));
+    if (!p || !fp)
+        return;
+    /* plan creation failing half-way releases the reference it took */
+    for (long n = 1; n < 64; ++n) {
+        fm_plan *q = (fm_plan *)0x1;
+        fi_arm(FI_CREATE_BUFFER, n, fault_code(FI_CREATE_BUFFER));
+        fm_status s = fm_plan_create(c, 64, 48, cam, NULL, &q);
+        const int fired = !fi_pending(FI_CREATE_BUFFER);
+        fi_disarm_all();
+        if (!fired) {
+            fm_plan_destroy(q);
+            break;
+        }
+        ++sweeps;
+        CHECK(s == FM_ERR_OUT_OF_MEMORY && q == NULL);
+    }
+    /* each call once without faults first: a plan makes some buffers on
+     * first use (the robust ones, also used by the subspace methods' pixel
+     * check); nothing is made after that */
+    {
+        static result warm;
+        call w0 = {p, 64, 48, flows3, flows3, mask, FM_METHOD_BH_GENERAL, 0};
+        for (int k = 0; k < 6; ++k) {
+            w0.kind = k;
+            CHECK_OK(run(&w0, &warm));
+        }
+    }
+    const long with = fi_live_total();
+    fm_context_destroy(c); /* the caller's reference: the OpenCL objects stay */
+    CHECK(fi_live[FI_CONTEXT] > 0 && fi_live[FI_PROGRAM] > 0 && fi_live_total() == with);
+    fm_motion m;
+    CHECK_OK(fm_plan_estimate(p, FM_METHOD_BH_GENERAL, flows3, NULL, &m));
+    CHECK(memcmp(&m, want, sizeof m) == 0);
+    call cl = {p, 64, 48, flows3, flows3, mask, FM_METHOD_BH_GENERAL, 0};
+    const int kinds[] = {0, 1, 3, 4, 5};
+    for (size_t k = 0; k < sizeof kinds / sizeof kinds[0]; ++k) {
+        cl.kind = kinds[k];
+        cl.mask = cl.kind == 1 ? NULL : mask;
+        sweep_call(&cl);
+    }
+    CHECK(fi_live_total() == with);
+    fm_plan_destroy(p); /* the flow plan still holds the context */
+    CHECK(fi_live[FI_CONTEXT] > 0 && fi_live[FI_PROGRAM] > 0);
+    float *f0 = malloc(sizeof(float) * 40 * 32), *f1 = malloc(sizeof(float) * 40 * 32);
+    float *out = malloc(sizeof(float) * 2 * 40 * 32);
+    for (int i = 0; i < 40 * 32; ++i) {
+        f0[i] = (float)(100 + 50 * sin(0.3 * (i % 40)) * cos(0.25 * (i / 40)));
+        f1[i] = (float)(100 + 50 * sin(0.3 * (i % 40 - 1)) * cos(0.25 * (i / 40)));
+    }
+    for (long n = 1; n < 100000; ++n) {
+        fi_arm(FI_ENQUEUE_KERNEL, n, fault_code(FI_ENQUEUE_KERNEL));
+        fm_status s = fm_flow_plan_run(fp, f0, f1, out);
+        const int fired = !fi_pending(FI_ENQUEUE_KERNEL);
+        fi_disarm_all();
+        if (!fired)
+            break;
+        ++sweeps;
+        CHECK(s == FM_ERR_OUT_OF_MEMORY);
+    }
+    CHECK_OK(fm_flow_plan_run(fp, f0, f1, out));
+    fm_flow_plan_destroy(fp); /* the last reference */
+    CHECK(fi_live_total() == base);
+    free(f0);
+    free(f1);
+    free(out);
+}
+
 int main(void)
 {
     const int w = 64, h = 48;
@@ -369,6 +458,7 @@ int main(void)
     injected_total = sweeps;
     sweep_plan_create(ctx, &cam, flows3, &want);
     sweep_flow_plan(ctx);
+    sweep_context_first(&cam, flows3, mask, &want);
     fm_plan_destroy(plan);
     fm_context_destroy(ctx);
     sweep_context_create(&cam, flows3, &want);

@@ -11,6 +11,10 @@
 
 #include <flowmotion.h>
 
+#if defined(__SANITIZE_ADDRESS__)
+#include <sanitizer/lsan_interface.h>
+#endif
+
 static int fm_test_failures = 0;
 
 #define CHECK(cond)                                                                      \
@@ -36,6 +40,14 @@ static int fm_test_failures = 0;
 
 static int fm_test_finish(const char *name)
 {
+#if defined(__SANITIZE_ADDRESS__)
+    /* LeakSanitizer's check now, while the process is quiet, instead of
+     * at exit, when PoCL's worker threads may be ending under its tracer
+     * (which then dies: "Tracer caught signal 11", google/sanitizers#1353;
+     * scripts/sanitize.sh also reruns such a test). It reports and exits
+     * as the exit-time check would, and runs once. */
+    __lsan_do_leak_check();
+#endif
     if (fm_test_failures) {
         fprintf(stderr, "%s: %d check(s) failed\n", name, fm_test_failures);
         return 1;

@@ -6,8 +6,11 @@
  * flow values (raw input bytes as floats, all-zero, all-equal specials such
  * as NaN / Inf / 1e30 / denormals / the 1e9 unknown boundary, rigid motion
  * with specials sprinkled in, pure rotation, a fronto-parallel plane, noise
- * of any magnitude) and the call: estimate, batch, robust, depth, rotation
- * given T, moments, Horn-Schunck flow, device lookup and method names.
+ * of any magnitude) and the call: estimate, batch (also with strides, mask
+ * strides and counts whose blocks cannot exist in memory: 2^62 + k floats
+ * apart wrapped onto field 0 before issue 10), robust, depth, rotation
+ * given T, moments, Horn-Schunck flow, device lookup and method names, and
+ * plan / flow plan creation with raw 32-bit sizes.
  *
  * Beyond what ASan / UBSan catch, the harness aborts when a documented
  * promise of flowmotion.h is broken:
@@ -17,7 +20,10 @@
  *     outside 1..W*H, eigenvalues not ascending, or another method id;
  *   - a second identical call giving a different answer (determinism);
  *   - fm_plan_estimate_batch disagreeing with fm_plan_estimate field by
- *     field, or *done not the index of the failing field;
+ *     field, or *done not the index of the failing field; a block that
+ *     cannot exist in memory not refused with FM_ERR_INVALID_ARGUMENT;
+ *   - a plan size outside the documented range (>= 3 or >= 8 per side,
+ *     fewer than 2^31 pixels) not refused with FM_ERR_INVALID_ARGUMENT;
  *   - a depth value other than NaN at an invalid pixel, a robust weight
  *     outside [0, 1] or non-zero at an invalid pixel;
  *   - a Horn-Schunck flow with a non-finite value on finite frames.
@@ -164,7 +170,7 @@ static void make_options(reader *r, fm_options *o)
         case 1: o->mask_size = (int32_t)rd32(r); break;
         case 2: o->separable = (int32_t)rd32(r); break;
         case 3: o->sigma_n = rdf64(r); break;
-        case 4: o->reserved = 1; break;
+        case 4: o->pixel_check = (int32_t)rd32(r); break;
         case 5: o->struct_size = rd32(r); break;
         }
     }
@@ -285,7 +291,8 @@ static void make_flow(reader *r, int w, int h, const fm_camera *cam, float *flow
 /* ---- the promises ---------------------------------------------------------- */
 static void check_status(fm_status s, const char *what)
 {
-    PROMISE(s >= FM_OK && s <= FM_ERR_TOO_FEW_CONSTRAINTS, "%s returned status %d", what, (int)s);
+    PROMISE(s >= FM_OK && s <= FM_ERR_FORKED, "%s returned status %d", what, (int)s);
+    PROMISE(s != FM_ERR_FORKED, "%s returned FM_ERR_FORKED in a process that did not fork", what);
     if (s != FM_OK)
         PROMISE(fm_last_error()[0] != '\0', "%s failed (%s) with an empty message", what,
                 fm_status_string(s));
@@ -389,6 +396,40 @@ static void op_batch(reader *r, fm_plan *plan, fm_method method, int w, int h,
     }
     size_t done = 12345;
     const int want_done = rd8(r) & 1;
+    const uint8_t huge = rd8(r);
+    if (huge >= 0xF0 && count >= 2) {
+        /* blocks that cannot exist: refused before any address in them is
+         * formed (ASan reports a read), *done 0, nothing written */
+        const size_t k = rd8(r);
+        size_t hs = stride, hms = mstride, hcount = count;
+        switch (huge & 3) {
+        case 0: hs = ((size_t)1 << 62) + k; break;
+        case 1: hs = SIZE_MAX - k; break;
+        case 2:
+            if (masks)
+                hms = ((size_t)1 << 63) + k;
+            else
+                hs = SIZE_MAX / 2 + 1 + k;
+            break;
+        default: hcount = SIZE_MAX / 2 + k; hs = 0; break;
+        }
+        memset(out, 0x5A, sizeof(fm_motion));
+        fm_status hsx = fm_plan_estimate_batch(plan, method, flows, hcount, hs, masks, hms, out,
+                                               &done);
+        check_status(hsx, "fm_plan_estimate_batch (block too large)");
+        const fm_status want = fm_method_name(method) ? FM_ERR_INVALID_ARGUMENT
+                                                      : FM_ERR_UNKNOWN_METHOD;
+        PROMISE(hsx == want, "batch of %zu fields, stride %zu, mask stride %zu: status %d, "
+                "expected %d", hcount, hs, hms, (int)hsx, (int)want);
+        PROMISE(done == 0, "refused batch: done %zu", done);
+        const unsigned char *b = (const unsigned char *)out;
+        for (size_t i = 0; i < sizeof(fm_motion); ++i)
+            PROMISE(b[i] == 0x5A, "refused batch wrote its results");
+        free(flows);
+        free(masks);
+        free(out);
+        return;
+    }
     fm_status s = fm_plan_estimate_batch(plan, method, flows, count, stride, masks, mstride, out,
                                          want_done ? &done : NULL);
     check_status(s, "fm_plan_estimate_batch");
@@ -564,6 +605,44 @@ static void op_hs(reader *r, int w, int h)
     fm_flow_plan_destroy(fp);
 }
 
+/* plan and flow plan creation with raw 32-bit sizes: what is out of range
+ * is refused; valid sizes are created only while small (a valid 2^30-pixel
+ * plan would take gigabytes) */
+static void op_sizes(reader *r)
+{
+    const int32_t w = (int32_t)rd32(r), h = (int32_t)rd32(r);
+    const int64_t npix = (int64_t)w * h;
+    for (int flow_plan = 0; flow_plan < 2; ++flow_plan) {
+        const int32_t lo = flow_plan ? 8 : 3;
+        const int valid = w >= lo && h >= lo && npix <= INT32_MAX;
+        if (valid && npix > 200000)
+            continue;
+        fm_status s;
+        void *obj = (void *)1;
+        if (flow_plan) {
+            s = fm_flow_plan_create(g_ctx, w, h, NULL, (fm_flow_plan **)&obj);
+            if (s == FM_OK)
+                fm_flow_plan_destroy(obj);
+        } else {
+            const fm_camera cam = {100, 100, 0.5 * w, 0.5 * h};
+            fm_options o;
+            fm_options_init(&o);
+            o.mask_size = 3;
+            s = fm_plan_create(g_ctx, w, h, &cam, &o, (fm_plan **)&obj);
+            if (s == FM_OK)
+                fm_plan_destroy(obj);
+        }
+        check_status(s, flow_plan ? "fm_flow_plan_create (sizes)" : "fm_plan_create (sizes)");
+        if (!valid)
+            PROMISE(s == FM_ERR_INVALID_ARGUMENT && obj == NULL,
+                    "%s %d x %d: status %d, object %p", flow_plan ? "flow plan" : "plan",
+                    (int)w, (int)h, (int)s, obj);
+        else
+            PROMISE(s == FM_OK || s == FM_ERR_OUT_OF_MEMORY, "%s %d x %d: status %d (%s)",
+                    flow_plan ? "flow plan" : "plan", (int)w, (int)h, (int)s, fm_last_error());
+    }
+}
+
 static void op_names(reader *r)
 {
     char name[40];
@@ -619,6 +698,10 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     }
     if ((op & 15) == 10) {
         op_hs(&r, w + 5, h + 5);
+        return 0;
+    }
+    if ((op & 15) == 12) {
+        op_sizes(&r);
         return 0;
     }
     fm_camera cam;

@@ -10,19 +10,29 @@ how the rest becomes the file (bits 3-4): 0 as is; 1 as is, with every PNG
 chunk's CRC recomputed (so that mutated chunks reach the decoder rather
 than the checksum test); 2 a PNG assembled from 13 IHDR bytes and
 uncompressed scanlines, which the harness deflates (so that mutations reach
-the filters, dimensions and sizes rather than zlib). io.py is loaded from the source tree on its own (it needs only
-numpy and, for 8-bit PNG, the optional pillow), so no build is needed.
+the filters, dimensions and sizes rather than zlib); 3 as 1, with the pixel
+limit io.MAX_PIXELS lowered to 64 (the SizeLimitError paths). Bit 5 set:
+the reader is given a symbolic link to the file (the readers follow links;
+only the kind of the final file counts). io.py is loaded from the source
+tree on its own (it needs numpy and, for PNG, imagecodecs; pillow for the
+other image formats), so no build of the C library is needed.
+
+Every input also goes to io.image_size (issue 10: the header-only path of
+`flowmotion frames`), which may return or raise the same two exceptions;
+when the reader returned an image, image_size must give its width and
+height.
 
 A reader may return, or raise io.FormatError (the file is not what it
-claims) or io.MissingDependencyError (an optional package is absent). Any
-other exception is a finding. On success the result must keep the module's
-documented promises, checked here:
+claims; io.SizeLimitError is one) or io.MissingDependencyError (a package
+is absent). Any other exception is a finding. On success the result must
+keep the module's documented promises, checked here:
   - flow: float32 (H, W, 2), H, W >= 1, u and v NaN together, no value
     above 1e9 in magnitude or infinite (unknown vectors are NaN), and
     writing it back (write_flo / write_kitti_flow) then reading gives the
     same array, NaN for NaN;
   - images: uint8 / uint16 of shape (H, W) or (H, W, C); PGM / PPM and
-    16-bit PNG round-trip through write_pnm / write_png;
+    PNG (8 and 16 bits) round-trip through write_pnm / write_png; other
+    formats (pillow, libtiff: issue 13) only the shape and dtype;
   - read_gray: float32 (H, W), finite; read_mask: bool (H, W).
 """
 import importlib.util
@@ -57,7 +67,10 @@ READERS = ["read_flo", "read_pnm", "read_png", "read_kitti_flow", "read_flow", "
 ALLOWED = (fio.FormatError, fio.MissingDependencyError)
 TMP = tempfile.mkdtemp(prefix="fuzz_io_", dir="/dev/shm" if os.path.isdir("/dev/shm") else None)
 PATH = os.path.join(TMP, "input")
+LINK = os.path.join(TMP, "link")
 BACK = os.path.join(TMP, "back")
+os.symlink(PATH, LINK)
+IMAGE_READERS = ("read_pnm", "read_png", "read_image", "read_gray", "read_mask")
 
 
 def check_flow(flow, reread, writer):
@@ -113,25 +126,38 @@ def TestOneInput(data: bytes):
         return
     which = READERS[data[0] % len(READERS)]
     mode = (data[0] >> 3) % 4
+    path = LINK if data[0] & 32 else PATH
     blob = data[1:]
-    if mode == 1:
+    if mode in (1, 3):
         blob = fix_crcs(blob)
     elif mode == 2:
         blob = assemble_png(blob)
     with open(PATH, "wb") as f:
         f.write(blob)
+    fio.MAX_PIXELS = 64 if mode == 3 else None
     try:
-        out = getattr(fio, which)(PATH)
+        size = fio.image_size(path)
+    except ALLOWED:
+        size = None
+    try:
+        out = getattr(fio, which)(path)
     except ALLOWED:
         return
+    finally:
+        fio.MAX_PIXELS = None
+    if which in IMAGE_READERS:
+        assert size == (out.shape[1], out.shape[0]), ("image_size disagrees", size, out.shape)
     if which == "read_flo":
         check_flow(out, fio.read_flo, fio.write_flo)
     elif which == "read_kitti_flow":
         check_flow(out, fio.read_kitti_flow, fio.write_kitti_flow)
     elif which == "read_flow":
-        reread = fio.read_kitti_flow if blob[:8] == b"\x89PNG\r\n\x1a\n" else fio.read_flo
-        writer = fio.write_kitti_flow if reread is fio.read_kitti_flow else fio.write_flo
-        check_flow(out, reread, writer)
+        if blob[:8] == b"\x89PNG\r\n\x1a\n":
+            check_flow(out, fio.read_kitti_flow, fio.write_kitti_flow)
+        elif blob[:6] == b"\x93NUMPY" or blob[:4] in (b"PK\x03\x04", b"PK\x05\x06"):
+            check_flow(out, fio.read_npy_flow, fio.write_npy_flow)  # .npy / .npz (issue 13)
+        else:
+            check_flow(out, fio.read_flo, fio.write_flo)
     elif which == "read_pnm":
         check_image(out)
         img, maxval = fio.read_pnm(PATH, return_maxval=True)
@@ -140,9 +166,9 @@ def TestOneInput(data: bytes):
         assert np.array_equal(fio.read_pnm(BACK), img), "PNM round trip"
     elif which in ("read_png", "read_image"):
         check_image(out)
-        if out.dtype == np.uint16 and blob[:8] == b"\x89PNG\r\n\x1a\n":
+        if blob[:8] == b"\x89PNG\r\n\x1a\n":  # 8 and 16 bits, every layout
             fio.write_png(BACK, out)
-            assert np.array_equal(fio.read_png(BACK), out), "16-bit PNG round trip"
+            assert np.array_equal(fio.read_png(BACK), out), "PNG round trip"
     elif which == "read_gray":
         assert out.dtype == np.float32 and out.ndim == 2, (out.dtype, out.shape)
         assert np.isfinite(out).all()

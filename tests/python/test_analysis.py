@@ -20,11 +20,17 @@ def test_mask_annihilates_quadratics(k, separable):
     r = k // 2
     d = (np.arange(k) - r) / r
     dy, dx = np.meshgrid(d, d, indexing="ij")
+    # Rounding bounds, not the machine's digits: a sum of n = k^2 products
+    # carries at most ~n eps sum |terms| (Higham's gamma_n), and the
+    # projection's least-squares solve (numpy's LAPACK: its rounding varies
+    # with the BLAS kernel of the CPU) leaves c orthogonal and symmetric to a
+    # few eps of max |c| times cond(P) ~ 10; 2 n eps covers both.
+    eps, n = np.finfo(float).eps, k * k
     for mono in (1 + 0 * dx, dx, dy, dx * dx, dx * dy, dy * dy):
-        assert abs(np.sum(c * mono)) < 1e-13
-    assert np.sum(c * c) == pytest.approx(1.0, abs=1e-14)
+        assert abs(np.sum(c * mono)) <= 2 * n * eps * np.sum(np.abs(c * mono))
+    assert abs(np.sum(c * c) - 1.0) <= 2 * n * eps
     assert c[r, r] == c.max() > 0
-    np.testing.assert_allclose(c, c.T, atol=1e-15)  # symmetric in dx, dy
+    np.testing.assert_allclose(c, c.T, rtol=0, atol=2 * n * eps * np.abs(c).max())  # symmetric
 
 
 def test_full_mask_is_the_closest_admissible_to_the_impulse():
@@ -76,7 +82,14 @@ def test_tau_orthogonal_to_T_for_noise_free_flow(k, S, sep):
     tau = analysis.constraints(sc.clean, cam, mask_size=k, spacing=S, separable=sep).tau
     scale = np.linalg.norm(tau, axis=1)
     assert scale.min() > 0
-    assert np.max(np.abs(tau @ sc.T) / scale) < 1e-12
+    # tau = sum of k^2 terms c q: exactly orthogonal to T, up to the rounding
+    # of that sum, (k^2 + 3) eps sum |c| max |q| (the dot product with T adds 3)
+    x, y = ref.grid(100, 80, cam)
+    u, v = sc.clean[..., 0] / cam.fx, sc.clean[..., 1] / cam.fy
+    q_max = np.sqrt(u * u + v * v + (u * y - v * x) ** 2).max()
+    c = analysis.subspace_mask(k, sep)
+    bound = (k * k + 3) * np.finfo(float).eps * np.abs(c).sum() * q_max
+    assert np.abs(tau @ sc.T).max() <= bound
     # and not orthogonal to another direction
     assert np.max(np.abs(tau @ ref.unit((0.5, -0.3, 0.8))) / scale) > 1e-3
 
@@ -296,6 +309,9 @@ def test_crlb_below_every_estimator_and_approached(ctx):
     ["earnshaw-table2-3", "--trials", "3"],
     ["noise-sweep", "--trials", "2", "--noise", "0,0.05", "--fov", "30", "--angles", "26.565",
      "--methods", "subspace-whitened,bh-translation,optimized-noswap"],
+    ["calibration", "--trials", "3", "--scenes", "2", "--methods",
+     "bh-ml2,subspace-whitened"],
+    ["model-choice", "--trials", "3", "--fov", "30", "--noise", "0.05"],
 ])
 def test_experiments_end_to_end(tmp_path, capsys, argv):
     import csv
@@ -317,6 +333,16 @@ def test_experiments_end_to_end(tmp_path, capsys, argv):
     if argv[0] == "earnshaw-table2-3":
         assert "constrained CRLB" in text and "0.0290" in text
         assert any("pred_cov" in r for r in data["rows"])
+    if argv[0] == "calibration":
+        assert {r["method"] for r in data["rows"]} == {"bh-ml2", "subspace-whitened"}
+        assert all(0 <= r["coverage95"] <= 1 for r in data["rows"])
+        assert "bias_deg" in next(r for r in data["rows"] if r["method"] == "subspace-whitened")
+    if argv[0] == "model-choice":
+        # an easy regime: every true model is answered, T within a degree
+        assert {r["true_model"] for r in data["rows"]} == {"none", "rotation", "translation",
+                                                           "general"}
+        assert all(r["correct"] == 1 for r in data["rows"])
+        assert all(r["T_rms_deg"] < 1 for r in data["rows"] if r["T_rms_deg"] is not None)
     plot_written = (tmp_path / "out.png").exists()
     assert plot_written or "matplotlib is not installed" in text
 
@@ -325,12 +351,13 @@ def test_experiments_bad_arguments(capsys):
     from flowmotion import experiments
     for argv in (["nope"], ["earnshaw-table1", "--depth", "cubic:1"],
                  ["earnshaw-table1", "--methods", "bh-magic"], ["noise-sweep", "--omega", "1,2"],
-                 ["earnshaw-table1", "--trials", "1"]):
+                 ["earnshaw-table1", "--trials", "1"], ["calibration", "--scenes", "0"]):
         with pytest.raises(SystemExit) as exc:
             experiments.main(argv)
         assert exc.value.code == 2
     err = capsys.readouterr().err
     assert "unknown depth model" in err and "bh-magic" in err and "three" in err
+    assert "--scenes must be between 1 and 8" in err
 
 
 def test_run_trials_batches_and_survives_failures(ctx):

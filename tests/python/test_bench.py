@@ -37,8 +37,10 @@ def test_mask_annihilates_quadratics(k, separable):
     assert np.sum(c * c) == pytest.approx(1.0)
     d = np.arange(k) - k // 2
     dy, dx = np.meshgrid(d, d, indexing="ij")
+    # a sum of k^2 products: at most ~2 k^2 eps sum |terms| of rounding
+    # (Higham's gamma_n, and the projection's solve), whatever the CPU's BLAS
     for p in (np.ones_like(dx), dx, dy, dx * dx, dx * dy, dy * dy):
-        assert abs(np.sum(c * p)) < 1e-12
+        assert abs(np.sum(c * p)) <= 2 * k * k * np.finfo(float).eps * np.sum(np.abs(c * p))
     assert c[k // 2, k // 2] == c.max()
 
 

@@ -1,14 +1,18 @@
 """The flowmotion command-line tool: in-process through flowmotion.cli.main
 and once through the installed console script."""
 import csv
+import errno
+import importlib.util
 import inspect
 import io
 import json
 import os
 import pathlib
 import shutil
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -18,6 +22,7 @@ from flowmotion import cli
 from flowmotion import io as fio
 import reference as ref
 from conftest import YOSEMITE
+from test_io_atomic import small_disk  # noqa: F401 (a fixture: a 256 KiB tmpfs)
 
 W, H = 96, 72
 CAM = flowmotion.Camera(100.0, 100.0, 0.5 * (W - 1), 0.5 * (H - 1))
@@ -121,7 +126,8 @@ def test_missing_file(capsys, tmp_path):
     status, out, err = run(capsys, "estimate", tmp_path / "absent.flo", *CAMERA_ARGS)
     assert status == 2 and out == ""
     line = one_line_error(err)
-    assert "absent.flo" in line and "No such file" in line
+    assert line == f"flowmotion: error: cannot read {str(tmp_path / 'absent.flo')!r}: no such " \
+                   f"file or folder"
 
 
 def test_corrupt_file(capsys, synthetic, tmp_path):
@@ -150,7 +156,10 @@ def test_mask_of_the_wrong_size(capsys, synthetic, tmp_path):
     (["estimate", "{flo}", "--fx", "100", "--fov", "60"], ["not both"]),
     (["estimate", "{flo}", "--fx", "-1"], ["--fx", "positive"]),
     (["estimate", "{flo}", "--fx", "abc"], ["--fx", "number"]),
-    (["estimate", "{flo}", "--fx", "100", "--method", "nope"], ["--method", "invalid choice"]),
+    (["estimate", "{flo}", "--fx", "100", "--method", "nope"],
+     ["--method", "'nope' is not a method", "expected one of bh-translation, bh-rotation"]),
+    (["estimate", "{flo}", "--fx", "100", "--robust", "tukeyy"],
+     ["--robust", "'tukeyy' is not a robust loss", "expected one of cauchy, huber, tukey"]),
     (["estimate", "{flo}", "--fx", "100", "--frobnicate"], ["unrecognized", "--frobnicate"]),
     (["estimate", "{flo}", "--fx", "100", "--spacing", "0", "--method", "subspace-biased"],
      ["spacing"]),
@@ -216,7 +225,7 @@ def test_plot(capsys, synthetic, tmp_path):
                            "--dpi", "60")
     assert status == 0, err
     assert out.strip() == f"wrote {tmp_path / 'p.png'}"
-    img = fio._png_decode((tmp_path / "p.png").read_bytes(), "p.png")  # matplotlib: 8-bit RGBA
+    img = fio.read_png(tmp_path / "p.png")  # matplotlib: 8-bit RGBA
     assert img.shape[1] > 200 and img.shape[0] > 100
     assert len(np.unique(img.reshape(-1, img.shape[2]), axis=0)) > 50  # not a blank canvas
 
@@ -348,3 +357,304 @@ def test_console_script(synthetic, tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 2 and done.stdout == ""
     assert "absent.flo" in one_line_error(done.stderr)
+
+
+# ------------------------------------------------------------- issue 10
+# Nothing is written before everything is checked; outputs are replaced
+# atomically; errors are one plain line naming the input and what was expected.
+OLD_CSV = "pair,frame0,frame1\n" + "".join(f"{i},a,b\n" for i in range(14))   # 15 lines
+
+
+def _temporaries(folder):
+    return [p.name for p in pathlib.Path(folder).iterdir() if p.name.endswith(".tmp")]
+
+
+@pytest.mark.parametrize("argv,words", [
+    (["--robust", "tukeyy"], ["--robust", "'tukeyy' is not a robust loss", "cauchy, huber"]),
+    ([], ["camera is needed", "--fx"]),                          # no --fx
+    (["--method", "bh-nope"], ["--method", "'bh-nope' is not a method"]),
+    (["--spacing", "0", "--method", "subspace-biased"], ["spacing"]),
+    (["--mask", "{missing}"], ["cannot read", "absent.pgm", "no such file"]),
+    (["--flow-dir", "{csv}"], ["--flow-dir", "exists and is not a folder"]),
+])
+def test_frames_checks_everything_before_writing(capsys, frame_files, tmp_path, argv, words):
+    """Issue 10: `frames -o rows.csv` truncated the file first: a typo in
+    --robust turned a 15-line CSV into its header, a missing --fx into an
+    empty file."""
+    pytest.importorskip("flowmotion.flow")
+    out = tmp_path / "rows.csv"
+    out.write_text(OLD_CSV)
+    argv = [a.replace("{missing}", str(tmp_path / "absent.pgm")).replace("{csv}", str(out))
+            for a in argv]
+    fx = [] if argv == [] else CAMERA_ARGS
+    status, stdout, err = run(capsys, "frames", *frame_files, *fx, *argv, "-o", out,
+                              "--no-progress")
+    assert status == 2 and stdout == ""
+    line = one_line_error(err)
+    for word in words:
+        assert word in line, line
+    assert out.read_text() == OLD_CSV
+    assert not _temporaries(tmp_path)
+
+
+def test_frames_checks_every_frame_before_computing(capsys, frame_files, tmp_path,
+                                                    monkeypatch):
+    """A missing, corrupt or odd-sized frame late in the list is found
+    before the first pair is computed: no flow file, no output."""
+    pytest.importorskip("flowmotion.flow")
+    import flowmotion.flow as fm_flow
+
+    calls = []
+    real = fm_flow.horn_schunck
+    monkeypatch.setattr(fm_flow, "horn_schunck", lambda *a, **k: calls.append(1) or real(*a, **k))
+    out = tmp_path / "rows.csv"
+    out.write_text(OLD_CSV)
+    fio.write_pnm(tmp_path / "odd.pgm", np.zeros((10, 12), np.uint8))
+    (tmp_path / "bad.pgm").write_bytes(b"P5 96 72 255\n" + bytes(100))
+    (tmp_path / "empty").mkdir()
+    cases = [(tmp_path / "gone.pgm", ["cannot read", "gone.pgm", "no such file or folder"]),
+             (tmp_path / "odd.pgm", ["odd.pgm", "12x10", "96x72", "expected frames of one size"]),
+             (tmp_path / "empty", ["the folder", "empty", "holds no images or videos"])]
+    for bad, words in cases:
+        flows = tmp_path / f"flows-{len(calls)}"
+        status, stdout, err = run(capsys, "frames", *frame_files[:3], bad, *CAMERA_ARGS,
+                                  "-o", out, "--flow-dir", flows, "--no-progress")
+        assert status == 2 and stdout == "", err
+        line = one_line_error(err)
+        for word in words:
+            assert word in line, line
+        assert calls == [] and not flows.exists()
+        assert out.read_text() == OLD_CSV
+    # truncated data is found when the frame is read: the output stays as it was
+    status, _, err = run(capsys, "frames", *frame_files[:3], tmp_path / "bad.pgm", *CAMERA_ARGS,
+                         "-o", out, "--no-progress")
+    assert status == 2
+    line = one_line_error(err)
+    assert "bad.pgm" in line and "truncated" in line and "was not written" in line
+    assert out.read_text() == OLD_CSV and not _temporaries(tmp_path)
+
+
+def test_frames_output_folder_missing_or_not_writable(capsys, frame_files, tmp_path):
+    pytest.importorskip("flowmotion.flow")
+    status, _, err = run(capsys, "frames", *frame_files[:2], *CAMERA_ARGS, "-o",
+                         tmp_path / "nowhere" / "rows.csv")
+    assert status == 2
+    assert "does not exist" in one_line_error(err) and "nowhere" in err
+    status, _, err = run(capsys, "frames", *frame_files[:2], *CAMERA_ARGS, "-o", tmp_path)
+    assert status == 2 and "is a folder, expected a file name" in one_line_error(err)
+
+
+def test_frames_creates_a_missing_flow_dir(capsys, frame_files, tmp_path):
+    pytest.importorskip("flowmotion.flow")
+    flows = tmp_path / "new" / "flows"
+    status, out, err = run(capsys, "frames", *frame_files[:3], *CAMERA_ARGS, "--method",
+                           "bh-rotation", "--flow-dir", flows, "-o", tmp_path / "rows.csv")
+    assert status == 0, err
+    assert sorted(p.name for p in flows.iterdir()) == ["flow_00000.flo", "flow_00001.flo"]
+    assert len((tmp_path / "rows.csv").read_text().splitlines()) == 3
+
+
+@pytest.mark.parametrize("failure", ["interrupt", "degenerate", "memory"])
+def test_frames_failing_mid_sequence_keeps_the_old_output(capsys, frame_files, tmp_path,
+                                                          monkeypatch, failure):
+    """Rows stream into the temporary file; an interrupt or a failed pair
+    discards them, the old file stays, the message says so."""
+    pytest.importorskip("flowmotion.flow")
+    import flowmotion.flow as fm_flow
+    from flowmotion.errors import DegenerateError
+
+    real = fm_flow.horn_schunck
+    seen = []
+
+    def flaky(*a, **k):
+        seen.append(1)
+        if len(seen) == 3:
+            raise {"interrupt": KeyboardInterrupt(), "memory": MemoryError(),
+                   "degenerate": DegenerateError("the flow is zero")}[failure]
+        return real(*a, **k)
+
+    monkeypatch.setattr(fm_flow, "horn_schunck", flaky)
+    out = tmp_path / "rows.csv"
+    out.write_text(OLD_CSV)
+    status, stdout, err = run(capsys, "frames", *frame_files, *CAMERA_ARGS, "--method",
+                              "bh-rotation", "-o", out, "--no-progress")
+    line = err.strip()
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert f"{str(out)!r} was not written (an old file is unchanged)" in line
+    if failure == "interrupt":
+        assert status == 130 and line.startswith("flowmotion: interrupted")
+    elif failure == "memory":
+        assert status == 1 and "not enough memory to estimate the motion of pair 2" in line
+    else:
+        assert status == 1 and "pair 2 (" in line and "the flow is zero" in line
+    assert out.read_text() == OLD_CSV
+    assert not _temporaries(tmp_path)
+
+
+def test_frames_sigkill_keeps_the_old_output(frame_files, tmp_path):
+    """SIGKILL while rows stream into the temporary file: rows.csv is the old
+    file (a hidden .rows.csv.*.tmp may stay, as documented)."""
+    pytest.importorskip("flowmotion.flow")
+    exe = _console_script()
+    if exe is None:
+        pytest.skip("the flowmotion console script is not installed (pip install .)")
+    out = tmp_path / "rows.csv"
+    out.write_text(OLD_CSV)
+    many = [str(p) for p in frame_files] * 40       # 199 pairs: seconds of work
+    child = subprocess.Popen([exe, "frames", *many, *CAMERA_ARGS, "--method", "bh-rotation",
+                              "-o", str(out), "--no-progress"], stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and child.poll() is None:
+            tmp = [p for p in tmp_path.iterdir() if p.name.startswith(".rows.csv.")]
+            if tmp and tmp[0].stat().st_size > 400:   # header and a few rows streamed
+                break
+            time.sleep(0.02)
+        assert child.poll() is None, "the run ended before it could be killed"
+    finally:
+        child.kill()
+        child.wait(timeout=60)
+    assert child.returncode == -signal.SIGKILL
+    assert out.read_text() == OLD_CSV
+
+
+def test_messages_name_the_input(capsys, synthetic, tmp_path, monkeypatch):
+    """Issue 10: errors said "FileNotFoundError: [Errno 2] ..." and
+    "MemoryError: MemoryError"; now one plain line each."""
+    d, _, _ = synthetic
+    flo = d / "scene.flo"
+    # MemoryError without a message while reading the input: status 2
+    monkeypatch.setattr(fio, "read_flow", lambda path: (_ for _ in ()).throw(MemoryError()))
+    status, _, err = run(capsys, "estimate", flo, *CAMERA_ARGS)
+    assert status == 2
+    assert one_line_error(err) == (f"flowmotion: error: cannot read {str(flo)!r}: not enough "
+                                   f"memory for this flow field")
+    monkeypatch.undo()
+    # MemoryError while estimating: the computation failed, status 1
+    monkeypatch.setattr(flowmotion.Plan, "estimate",
+                        lambda *a, **k: (_ for _ in ()).throw(MemoryError()))
+    status, _, err = run(capsys, "estimate", flo, *CAMERA_ARGS)
+    assert status == 1
+    assert one_line_error(err) == (f"flowmotion: error: not enough memory to estimate the "
+                                   f"motion of {flo} ({W}x{H})")
+    monkeypatch.undo()
+    # a folder without flow files, a device, a corrupt mask
+    status, _, err = run(capsys, "estimate", tmp_path, *CAMERA_ARGS)
+    assert status == 2
+    assert one_line_error(err) == (f"flowmotion: error: the folder {str(tmp_path)!r} holds no "
+                                   f"flow files (.flo, .png, .npy, .npz)")
+    status, _, err = run(capsys, "estimate", "/dev/zero", *CAMERA_ARGS)
+    assert status == 2
+    assert one_line_error(err).startswith(
+        "flowmotion: error: cannot read '/dev/zero': is a character device, not a regular file")
+    (tmp_path / "m.pgm").write_bytes(b"P5 96 72 255\n")
+    status, _, err = run(capsys, "estimate", flo, *CAMERA_ARGS, "--mask", tmp_path / "m.pgm")
+    assert status == 2
+    assert one_line_error(err).startswith(f"flowmotion: error: cannot read "
+                                          f"{str(tmp_path / 'm.pgm')!r}: ")
+
+
+def test_mask_from_a_device_is_refused_at_once(synthetic):
+    """Issue 10: `--mask /dev/zero` read without limit. A crash test: in a
+    subprocess with a timeout, it must end at once with status 2."""
+    exe = _console_script()
+    if exe is None:
+        pytest.skip("the flowmotion console script is not installed (pip install .)")
+    d, _, _ = synthetic
+    cases = [["estimate", str(d / "scene.flo"), "--mask", "/dev/zero"], ["estimate", "/dev/zero"]]
+    if importlib.util.find_spec("matplotlib") is not None:  # plot needs it (the `plot` extra)
+        cases.append(["plot", "/dev/zero", "-o", "/dev/null"])
+    for argv in cases:
+        done = subprocess.run([exe, *argv, *CAMERA_ARGS], capture_output=True, text=True,
+                              timeout=120)
+        assert done.returncode == 2, done.stderr
+        assert "'/dev/zero': is a character device, not a regular file" in \
+            one_line_error(done.stderr)
+
+
+def test_plot_failure_keeps_the_old_picture(capsys, synthetic, tmp_path, monkeypatch):
+    """plot wrote in place through savefig: a failure now leaves the old PNG."""
+    pytest.importorskip("matplotlib")
+    from matplotlib.figure import Figure
+
+    d, _, _ = synthetic
+    png = tmp_path / "p.png"
+    fio.write_png(png, np.zeros((4, 4), np.uint8))
+    before = png.read_bytes()
+
+    def broken(self, fname, **kwargs):
+        fname.write(b"\x89PNG half a picture")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(Figure, "savefig", broken)
+    status, _, err = run(capsys, "plot", d / "scene.flo", *CAMERA_ARGS, "-o", png)
+    assert status == 2
+    assert one_line_error(err).startswith(f"flowmotion: error: cannot write {str(png)!r}: no "
+                                          f"space left on the device")
+    assert png.read_bytes() == before and not _temporaries(tmp_path)
+
+
+def test_frames_output_on_a_full_disk(capsys, frame_files, small_disk):  # noqa: F811
+    """The disk fills while the rows are written: one line naming the
+    output, status 2, and the old rows.csv intact."""
+    pytest.importorskip("flowmotion.flow")
+    out = small_disk / "rows.csv"
+    out.write_text(OLD_CSV)
+    with open(small_disk / "filler", "wb", buffering=0) as f:
+        with pytest.raises(OSError):
+            while True:
+                f.write(b"\0" * 4096)
+    status, _, err = run(capsys, "frames", *frame_files, *CAMERA_ARGS, "--method",
+                         "bh-rotation", "-o", out, "--no-progress")
+    assert status == 2
+    assert one_line_error(err) == (f"flowmotion: error: cannot write {str(out)!r}: no space "
+                                   f"left on the device; {str(out)!r} was not written (an old "
+                                   f"file is unchanged)")
+    assert out.read_text() == OLD_CSV and not _temporaries(small_disk)
+
+
+def test_no_motion_is_reported_as_such(capsys, tmp_path, frame_files):
+    """Zero flow, and a frame compared with itself: the default method (auto)
+    says "no motion" - no T, no "converged = yes" - and exits 0; JSON and
+    CSV carry the model, the warning and flags by name."""
+    fio.write_flo(tmp_path / "zero.flo", np.zeros((H, W, 2), np.float32))
+    status, out, err = run(capsys, "estimate", tmp_path / "zero.flo", *CAMERA_ARGS)
+    assert status == 0, err
+    assert "model     = none (no motion)" in out and "T         = none" in out
+    assert "converged" not in out and "warning: no motion" in out
+    status, out, err = run(capsys, "estimate", tmp_path / "zero.flo", *CAMERA_ARGS, "--json")
+    rec = json.loads(out)
+    assert rec["model"] == "none" and rec["T"] == [0.0, 0.0, 0.0] and rec["T_sigma_deg"] is None
+    assert rec["converged"] is None and rec["flags"] == [] and rec["alternatives"] == []
+    assert any(w.startswith("no motion") for w in rec["warnings"])
+    status, out, err = run(capsys, "frames", frame_files[0], frame_files[0], *CAMERA_ARGS,
+                           "--json")
+    assert status == 0, err
+    rec = json.loads(out.splitlines()[0])
+    assert rec["model"] == "none" and rec["converged"] is None, rec
+    assert "has_translation" not in rec["flags"]
+
+
+def test_trust_fields_in_every_output(capsys, synthetic, tmp_path):
+    """The text names the model, T's 1-sigma error, the noise and the flags;
+    "converged" appears only for iterative methods; CSV has the columns."""
+    d, _, _ = synthetic
+    status, out, err = run(capsys, "estimate", d / "scene.flo", *CAMERA_ARGS)
+    assert status == 0, err
+    assert "method auto" in out and "model     = general" in out
+    assert "deg (1 sigma)" in out and "noise     = " in out and "flags     = " in out
+    assert "converged = yes" in out
+    status, out, err = run(capsys, "estimate", d / "scene.flo", *CAMERA_ARGS, "--method",
+                           "subspace-whitened")
+    assert status == 0 and "converged" not in out, out
+    status, out, err = run(capsys, "estimate", d / "scene.flo", *CAMERA_ARGS, "--json")
+    rec = json.loads(out)
+    assert rec["model"] == "general" and rec["T_sigma_deg"] >= 0 and rec["sigma_px"] >= 0
+    assert "has_translation" in rec["flags"] and isinstance(rec["flag_bits"], int)
+    assert ref.angle(rec["T"], T_TRUE) < 1e-4
+    status, _, err = run(capsys, "estimate", d / "scene.flo", *CAMERA_ARGS, "-o",
+                         tmp_path / "m.csv")
+    assert status == 0, err
+    row = next(csv.DictReader(open(tmp_path / "m.csv")))
+    assert row["model"] == "general" and "has_translation" in row["flags"]
+    assert row["n_alternatives"] == "0" and float(row["T_sigma_deg"]) >= 0

@@ -72,7 +72,7 @@ def test_noisy_translation_matches_reference(ctx, rng):
     flow = ref.motion_field(w, h, cam, T, (0, 0, 0), ref.random_depth(rng, w, h))
     flow = (flow + rng.normal(0, 0.2, flow.shape)).astype(np.float32)
     with ctx.plan(w, h, cam) as plan:
-        m = plan.estimate(flow)
+        m = plan.estimate(flow, method="bh-translation")
     T_ref, vals = ref.bh_translation(*ref.normalised(flow, cam))
     assert ref.angle(m.T, T_ref) < 1e-6
     # G is summed from float32 products: each eigenvalue is good to a small
@@ -86,11 +86,15 @@ def test_convenience_estimate_and_cached_plan(rng):
     w, h, cam = CAMERAS[0]
     T = ref.unit((0.1, 0.2, 1))
     flow = ref.motion_field(w, h, cam, T, (0, 0, 0), ref.random_depth(rng, w, h))
-    m1 = flowmotion.estimate(flow, cam)  # float64 input is converted
+    m1 = flowmotion.estimate(flow, cam, method="bh-translation")  # float64 is converted
     m2 = flowmotion.estimate(flow.astype(np.float32), cam, method="bh-translation")
     np.testing.assert_array_equal(m1.T, m2.T)
     assert ref.angle(m1.T, T) < 1e-5
     assert "bh-translation" in repr(m1)
+    # the default is auto: the pure translation recognised as such
+    m0 = flowmotion.estimate(flow, cam)
+    assert m0.method == "auto" and m0.model == "translation"
+    assert ref.angle(m0.T, T) < 1e-5 and np.all(m0.omega == 0)
 
 
 def test_opencv_convention():

@@ -1,12 +1,18 @@
 """Horn & Schunck optical flow (flowmotion.flow): a known translation of a
 smooth texture is recovered in the library's convention, every bad input is
-refused with a message naming what was expected, and on Yosemite yos09 ->
-yos10 the average angular error on the ground is at most 3 degrees."""
+refused with a message naming what was expected, 40-60 pixel motions
+(translations, a zoom and rotation, a real stereo pair) are followed with the
+defaults (issue 11) and a motion beyond the pyramid's reach is warned of,
+and on Yosemite yos09 -> yos10 the average angular error on the ground is at
+most 2.33 degrees (the figure before issue 11)."""
+import warnings
+
 import numpy as np
 import pytest
 
 import flowmotion
 from flowmotion import flow as fmflow
+from flowmotion.synth import moved_texture_pair
 from flowmotion._flowmotion_cffi import ffi, lib
 
 from conftest import YOSEMITE
@@ -32,6 +38,10 @@ def pair(shape, shift, seed=5):
     f0 = texture(shape, np.random.default_rng(seed))
     f1 = texture(shape, np.random.default_rng(seed), shift=shift)
     return f0, f1
+
+
+def end_point_error(flow, truth, mask):
+    return float(np.hypot(flow[..., 0] - truth[..., 0], flow[..., 1] - truth[..., 1])[mask].mean())
 
 
 def interior_error(flow, shift, border=8):
@@ -113,7 +123,9 @@ def test_options_change_the_result(ctx):
     f0, f1 = pair((48, 64), (1.5, 0.5))
     base = fmflow.horn_schunck(f0, f1, context=ctx)
     for opts in ({"alpha": 0.5}, {"levels": 1}, {"iterations": 3}, {"warps": 1},
-                 {"median": 0}, {"median": 3}, {"omega": 1.0}):
+                 {"median": 0}, {"median": 3}, {"omega": 1.0}, {"alpha_level_factor": 1.0},
+                 {"smooth_eps": 0}, {"smooth_eps": 0.5}, {"data_eps": 0}, {"data_eps": 0.2},
+                 {"symmetric": False}):
         other = fmflow.horn_schunck(f0, f1, context=ctx, **opts)
         assert not np.array_equal(other, base), opts
 
@@ -121,9 +133,11 @@ def test_options_change_the_result(ctx):
 def test_defaults_match_the_c_library():
     o = ffi.new("fm_hs_options *")
     lib.fm_hs_options_init(o)
-    c = {"alpha": o.alpha, "levels": o.levels, "iterations": o.iterations, "warps": o.warps,
-         "median": o.median, "omega": o.omega}
-    assert c == pytest.approx(fmflow.DEFAULTS)
+    # symmetric: two runs of the C plan, done in Python (flow.symmetric_flow)
+    c_names = [name for name in fmflow.DEFAULTS if name != "symmetric"]
+    c = {name: getattr(o, name) for name in c_names}
+    assert c.pop("levels") == 0 and fmflow.DEFAULTS["levels"] is None  # 0 = automatic
+    assert c == pytest.approx({k: fmflow.DEFAULTS[k] for k in c_names if k != "levels"})
 
 
 def test_default_context_is_used():
@@ -176,9 +190,16 @@ def test_bad_frames(ctx):
     ({"alpha": 1e-100}, ValueError, "alpha must be in"),
     ({"alpha": float("nan")}, ValueError, "alpha"),
     ({"alpha": "big"}, TypeError, "alpha must be a number"),
-    ({"levels": 0}, ValueError, "levels must be in 1..16"),
-    ({"levels": 2.0}, TypeError, "levels must be an integer"),
+    ({"levels": 0}, ValueError, r"levels must be in 1..16, got 0 \(or None: the automatic"),
+    ({"levels": 17}, ValueError, "levels must be in 1..16, got 17"),
+    ({"levels": 2.0}, TypeError, r"levels must be an integer, got 2.0 \(or None"),
     ({"levels": True}, TypeError, "levels must be an integer"),
+    ({"alpha_level_factor": 0.2}, ValueError, r"alpha_level_factor must be in \[0.25, 4\]"),
+    ({"alpha_level_factor": None}, TypeError, "alpha_level_factor must be a number"),
+    ({"smooth_eps": -1}, ValueError, r"smooth_eps must be 0 .* or in \[1e-4, 1e4\]"),
+    ({"smooth_eps": 1e-5}, ValueError, "smooth_eps must be 0"),
+    ({"data_eps": float("inf")}, ValueError, "data_eps must be 0"),
+    ({"data_eps": "0.02"}, TypeError, "data_eps must be a number"),
     ({"iterations": 0}, ValueError, "iterations"),
     ({"warps": 0}, ValueError, "warps"),
     ({"median": 4}, ValueError, "median must be 0 \\(off\\), 3 or 5"),
@@ -240,10 +261,154 @@ def test_yosemite_average_angular_error(ctx, yosemite):
     flow = fmflow.horn_schunck(frame9, frame10, context=ctx)
     aae = angular_error_deg(flow, gt, ground)
     print(f"Yosemite yos09 -> yos10, ground pixels: AAE {aae:.3f} deg")
-    assert aae <= 3.0
+    # the defaults before issue 11 gave 2.33; Charbonnier terms 2.17; symmetric 2.04
+    assert aae <= 2.15
+    one_way = angular_error_deg(fmflow.horn_schunck(frame9, frame10, context=ctx,
+                                                    symmetric=False), gt, ground)
+    print(f"  one way (symmetric=False): AAE {one_way:.3f} deg")
+    assert one_way <= 2.33
     # the convention matters: the reversed pair is far off
     assert angular_error_deg(fmflow.horn_schunck(frame10, frame9, context=ctx), gt,
                              ground) > 20
-    # and without the median filter plain coarse-to-fine HS is still under 3
-    assert angular_error_deg(fmflow.horn_schunck(frame9, frame10, context=ctx, median=0),
+    # one way without the median filter, or with Horn & Schunck's squares, still
+    # under 3 (symmetric without the median filter: 3.05)
+    assert angular_error_deg(fmflow.horn_schunck(frame9, frame10, context=ctx, median=0,
+                                                 symmetric=False), gt, ground) <= 3.0
+    assert angular_error_deg(fmflow.horn_schunck(frame9, frame10, context=ctx, smooth_eps=0,
+                                                 data_eps=0, symmetric=False),
                              gt, ground) <= 3.0
+
+
+# ---- large motion (issue 11) ---------------------------------------------------
+
+SHAPE = (240, 320)
+
+
+@pytest.mark.parametrize("seed, shift", [(21, (42.0, -27.5)), (22, (-53.4, 11.8)),
+                                         (23, (9.3, 49.1)), (24, (-38.2, -41.0))])
+def test_large_translation_followed_by_default(ctx, seed, shift):
+    f0, f1, truth, inside = moved_texture_pair(SHAPE, seed, shift=shift)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no FlowWarning at the automatic depth
+        with fmflow.FlowPlan(ctx, SHAPE[1], SHAPE[0]) as fp:
+            flow = fp.run(f0, f1)
+            report = fp.last_report
+    epe = end_point_error(flow, truth, inside)
+    print(f"shift {shift}: mean end-point error {epe:.3f} px; {report}")
+    assert epe <= 3.0  # issue 11's bound (measured 0.01 px)
+    assert report.levels == report.levels_auto == 6 and report.reach == 128
+    assert report.flags == frozenset() and not report.suspect
+    assert report.max_flow == pytest.approx(np.hypot(*shift), rel=0.2)
+
+
+@pytest.mark.parametrize("zoom, rot_deg, shift", [(1.275, 0.0, (0, 0)), (1.0, 15.8, (0, 0)),
+                                                  (0.85, -9.0, (6.0, -4.0))])
+def test_zoom_and_rotation_reaching_60_px(ctx, zoom, rot_deg, shift):
+    f0, f1, truth, inside = moved_texture_pair(SHAPE, 31, shift=shift, zoom=zoom, rot_deg=rot_deg)
+    reach = np.hypot(truth[..., 0], truth[..., 1]).max()
+    assert 40 <= reach <= 60  # at the corners
+    flow = fmflow.horn_schunck(f0, f1, context=ctx)
+    epe = end_point_error(flow, truth, inside)
+    print(f"zoom {zoom}, rotation {rot_deg} deg (up to {reach:.0f} px): mean end-point "
+          f"error {epe:.3f} px")
+    assert epe <= 3.0  # measured 0.1-0.2 px
+
+
+def test_too_few_levels_warn(ctx):
+    f0, f1, truth, inside = moved_texture_pair(SHAPE, 21, shift=(42.0, -27.5))
+    with fmflow.FlowPlan(ctx, SHAPE[1], SHAPE[0], levels=3) as fp:
+        assert fp.last_report is None
+        with pytest.warns(fmflow.FlowWarning, match=r"near the ~16 px that 3 pyramid levels "
+                          r"follow; levels=3 was given, the automatic depth for this size is "
+                          r"6 \(levels=None\)") as record:
+            flow = fp.run(f0, f1)
+        report = fp.last_report
+    assert record[0].filename == __file__  # points at the caller
+    assert end_point_error(flow, truth, inside) > 3  # lost: what the warning is for
+    assert report.flags == {"near_reach", "few_levels"} and report.suspect
+    assert report.levels == 3 and report.levels_auto == 6 and report.reach == 16
+    assert report.near_fraction > 0.5
+    assert "near_reach" in repr(report)
+    # through horn_schunck too, and a small motion at few levels does not warn
+    with pytest.warns(fmflow.FlowWarning, match="levels=3 was given"):
+        fmflow.horn_schunck(f0, f1, levels=3, context=ctx)
+    g0, g1, _, _ = moved_texture_pair(SHAPE, 21, shift=(1.5, -0.5))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with fmflow.FlowPlan(ctx, SHAPE[1], SHAPE[0], levels=3) as fp:
+            fp.run(g0, g1)
+            assert fp.last_report.flags == {"few_levels"} and not fp.last_report.suspect
+
+
+def test_small_frames_cannot_have_more_levels(ctx):
+    # 64 x 48 reaches 3 levels only (reach 16 px): a 10 px motion is near it,
+    # whether 5 levels were asked for or the depth is automatic
+    f0, f1, _, _ = moved_texture_pair((48, 64), 25, shift=(10.0, 3.0))
+    for levels in (5, None):
+        with pytest.warns(fmflow.FlowWarning, match="near the ~16 px that 3 pyramid levels "
+                          "follow; the pyramid is as deep as this frame size allows"):
+            fmflow.horn_schunck(f0, f1, context=ctx, levels=levels)
+
+
+def test_stereo_motorcycle(ctx):
+    """A real stereo pair with ground truth (Middlebury 2014's Motorcycle, as
+    shipped by scikit-image): disparities 7-60 px (median 39); the flow of
+    the left image towards the right one is (-disparity, 0)."""
+    skdata = pytest.importorskip("skimage.data")
+    try:
+        left, right, disp = skdata.stereo_motorcycle()
+    except Exception as exc:  # an install without the bundled files
+        pytest.skip(f"skimage.data.stereo_motorcycle unavailable: {exc}")
+    grey = np.array([0.299, 0.587, 0.114])
+    f0, f1 = left.astype(np.float64) @ grey, right.astype(np.float64) @ grey
+    known = np.isfinite(disp)
+    d = np.where(known, disp, 0.0)
+    known &= np.arange(disp.shape[1])[None, :] - d >= 0  # the match lies inside the image
+    truth = np.stack([-d, np.zeros_like(d)], -1)
+    flow = fmflow.horn_schunck(f0, f1, context=ctx)
+    epe = end_point_error(flow, truth, known)
+    print(f"stereo_motorcycle {f0.shape[1]}x{f0.shape[0]}: mean end-point error {epe:.2f} px")
+    assert epe <= 3.0  # issue 11's bound (measured 2.76 px; OpenCV DIS medium 2.41)
+    # the old default depth (4 levels) loses it, and says so
+    with pytest.warns(fmflow.FlowWarning, match="levels=4 was given"):
+        old = fmflow.horn_schunck(f0, f1, context=ctx, levels=4)
+    assert end_point_error(old, truth, known) > 6
+
+
+def test_symmetric_flow_of_an_exact_pair_is_the_forward_flow():
+    """An affine forward flow F(x) = a + M x and its exact inverse G (frame1
+    towards frame0: y + G(y) = x where y = x + F(x)); G is affine, so its
+    bilinear samples are exact and (F - G(x + F)) / 2 = F to float32
+    rounding; points leading outside keep F."""
+    h, w = 40, 56
+    a = np.array([3.25, -1.5])
+    m = np.array([[0.02, -0.01], [0.015, 0.03]])
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    pts = np.stack([xx, yy], -1)
+    fwd = a + pts @ m.T
+    inv = np.linalg.inv(np.eye(2) + m)
+    back = (pts - a) @ inv.T - pts
+    out = fmflow.symmetric_flow(fwd.astype(np.float32), back.astype(np.float32))
+    assert out.dtype == np.float32 and out.shape == (h, w, 2)
+    lands = pts + fwd
+    inside = ((lands[..., 0] >= 0) & (lands[..., 0] <= w - 1) &
+              (lands[..., 1] >= 0) & (lands[..., 1] <= h - 1))
+    assert 0.5 < inside.mean() < 1
+    # float32 inputs: a few ulps of the largest coordinate
+    assert np.abs(out - fwd)[inside].max() <= 8 * np.finfo(np.float32).eps * (w + h)
+    assert np.array_equal(out[~inside], fwd.astype(np.float32)[~inside])
+
+
+def test_symmetric_option_and_the_cli_flag(ctx):
+    f0, f1 = pair((48, 64), (1.5, -0.75))
+    one = fmflow.horn_schunck(f0, f1, context=ctx, symmetric=False)
+    with fmflow.FlowPlan(ctx, 64, 48) as fp:
+        assert fp.options["symmetric"] is True
+        both = fp.run(f0, f1)
+        back = fmflow.horn_schunck(f1, f0, context=ctx, symmetric=False)
+    np.testing.assert_array_equal(both, fmflow.symmetric_flow(one, back))
+    with pytest.raises(TypeError, match="symmetric must be True or False"):
+        fmflow.horn_schunck(f0, f1, context=ctx, symmetric="yes")
+    from flowmotion import cli
+    args = cli._parser().parse_args(["frames", "a.pgm", "b.pgm", "--fx", "50", "--one-way"])
+    assert cli._hs_kwargs(args) == {"symmetric": False}

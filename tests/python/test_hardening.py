@@ -161,8 +161,11 @@ def test_array_resized_after_use_is_refused_cleanly(ctx, rng):
         want = plan.estimate(flow.copy(), method="bh-general")
         assert _same(plan.estimate(flow, method="bh-general"), want)
         flow.resize((h // 2, w, 2), refcheck=True)  # would raise if anything held it
-        with pytest.raises(ValueError, match=rf"\({h // 2}, {w}, 2\).*\({h}, {w}, 2\)"):
+        with pytest.raises(ValueError) as info:
             plan.estimate(flow, method="bh-general")
+        msg = str(info.value)
+        del info  # its traceback's frames refer to the array
+        assert f"({h // 2}, {w}, 2)" in msg and f"({h}, {w}, 2)" in msg
         flow.resize((h, w, 2), refcheck=True)
         flow[:] = _field(np.random.default_rng(2), w, h, cam)
         assert plan.estimate(flow, method="bh-general").n_valid == w * h
@@ -247,7 +250,7 @@ def test_out_of_memory_plan_then_usable(ctx, rng):
     context still makes working plans."""
     cam = flowmotion.Camera(1000.0, 1000.0, 0.0, 0.0)
     with pytest.raises(MemoryError, match="exceed"):
-        ctx.plan(1 << 16, 1 << 15, cam)
+        ctx.plan((1 << 16) - 1, 1 << 15, cam)
     w, h, cam = CAMERAS[1]
     with ctx.plan(w, h, cam) as plan:
         assert plan.estimate(_field(rng, w, h, cam), method="bh-translation").n_valid == w * h
@@ -263,7 +266,8 @@ def _fields(n, w, h, cam, seed=5):
 def test_keyboard_interrupt_from_the_iterator(ctx):
     """Ctrl-C while the iterator of estimate_many produces fields: the
     KeyboardInterrupt propagates with .index and .completed like any other
-    failure, the completed results are right, the plan works afterwards."""
+    failure (the fields produced before it are estimated, none dropped), the
+    completed results are right, the plan works afterwards."""
     w, h, cam = CAMERAS[0]
     fields = _fields(100, w, h, cam)
     with ctx.plan(w, h, cam) as plan:
@@ -278,7 +282,7 @@ def test_keyboard_interrupt_from_the_iterator(ctx):
         with pytest.raises(KeyboardInterrupt) as info:
             plan.estimate_many(produce(), method="bh-general", chunk=8)
         exc = info.value
-        assert exc.index == len(exc.completed) == 32  # the chunks before field 37
+        assert exc.index == len(exc.completed) == 37  # every field before 37 (issue 10)
         assert all(_same(a, b) for a, b in zip(exc.completed, want))
         assert _same(plan.estimate(fields[0], method="bh-general"), want[0])
 

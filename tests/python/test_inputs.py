@@ -72,8 +72,12 @@ def test_all_invalid_and_zero_flow(plan):
     with pytest.raises(flowmotion.NoValidPixelsError):
         plan.estimate(np.zeros((30, 40, 2)), mask=np.zeros((30, 40), bool))
     with pytest.raises(flowmotion.DegenerateError, match="zero") as info:
-        plan.estimate(np.zeros((30, 40, 2), np.float32))
+        plan.estimate(np.zeros((30, 40, 2), np.float32), method="bh-translation")
     assert info.value.code == 5
+    # auto (the default): no motion is an answer, not an error
+    m = plan.estimate(np.zeros((30, 40, 2), np.float32))
+    assert m.model == "none" and not m.has_translation and m.T_sigma_deg == 0
+    assert np.all(m.T == 0) and np.all(m.omega == 0)
     flow[:] = 1e10  # the .flo unknown marker
     with pytest.raises(flowmotion.NoValidPixelsError):
         plan.estimate(flow, method="bh-rotation")
@@ -106,8 +110,11 @@ def test_bad_plan_sizes(ctx):
 
 
 def test_out_of_memory(ctx):
-    # 2^31 pixels need a 16 GiB flow buffer, beyond the device's largest allocation
+    # 2^31 - 2^15 pixels need a 16 GiB flow buffer, beyond the device's largest
+    # allocation (2^31 pixels are beyond the 2^31 - 1 pixel limit: ValueError)
     with pytest.raises(MemoryError, match="exceed"):
+        ctx.plan((1 << 16) - 1, 1 << 15, flowmotion.Camera(100, 100, 0, 0))
+    with pytest.raises(ValueError, match="2\\^31 - 1"):
         ctx.plan(1 << 16, 1 << 15, flowmotion.Camera(100, 100, 0, 0))
 
 

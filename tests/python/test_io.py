@@ -1,7 +1,7 @@
-"""flowmotion.io: .flo, PGM/PPM, PNG (pillow and the built-in 16-bit codec),
-KITTI flow PNG; round trips, the Yosemite files, and corrupt or truncated
-files, each of which must raise FormatError naming the file and the problem."""
-import pathlib
+"""flowmotion.io: .flo, PGM/PPM, PNG (imagecodecs / libpng, checked against
+hand-assembled files and pillow), KITTI flow PNG; round trips, the Yosemite
+files, and corrupt or truncated files, each of which must raise FormatError
+naming the file and the problem."""
 import struct
 import sys
 import zlib
@@ -11,6 +11,7 @@ import pytest
 
 from flowmotion import io as fio
 from conftest import YOSEMITE
+import pngmaker as pm
 
 
 def _flow(rng, h=13, w=17, scale=30.0):
@@ -262,62 +263,71 @@ def test_pnm_bad_files(tmp_path, raw, words):
 
 
 # ---------------------------------------------------------------- PNG
-@pytest.mark.parametrize("channels", [1, 2, 3, 4])
+PNG_SHAPES = [(6, 7), (6, 7, 2), (6, 7, 3), (6, 7, 4), (1, 1), (1, 9, 3), (9, 1, 4)]
+
+
+@pytest.mark.parametrize("shape", PNG_SHAPES)
 @pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
-@pytest.mark.parametrize("filter_type", [0, 1, 2, 3, 4])
-def test_builtin_png_codec_every_filter(rng, channels, dtype, filter_type):
-    shape = (6, 7) if channels == 1 else (6, 7, channels)
+@pytest.mark.parametrize("interlace", [0, 1])
+@pytest.mark.parametrize("filter_type", [0, 1])
+def test_png_reads_hand_assembled_files(tmp_path, rng, shape, dtype, interlace, filter_type):
+    """Every colour type at 8 and 16 bits, plain and Adam7-interlaced, from
+    bytes built by tests/python/pngmaker.py (not by the library that reads)."""
     img = rng.integers(0, np.iinfo(dtype).max + 1, shape).astype(dtype)
-    img[:3] //= 3            # some structure so the predictors differ
-    data = fio._png_encode(img, filter_type)
-    rows = np.frombuffer(zlib.decompress(data[41:-16]), np.uint8)  # IDAT payload
-    assert rows[0] == filter_type
-    back = fio._png_decode(data, "mem.png")
-    assert back.dtype == img.dtype
+    path = tmp_path / "hand.png"
+    path.write_bytes(pm.png(img, interlace=interlace, filter_type=filter_type, idat_pieces=2))
+    back = fio.read_png(path)
+    assert back.dtype == dtype
+    np.testing.assert_array_equal(back, img)
+    np.testing.assert_array_equal(fio.read_image(path), img)
+
+
+@pytest.mark.parametrize("shape", PNG_SHAPES)
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+def test_png_write_layout_and_round_trip(tmp_path, rng, shape, dtype):
+    """write_png keeps 16 bits in every colour type (KITTI needs RGB16): the
+    IHDR says so, the inflated rows hold the samples big-endian, and read_png
+    gives the array back."""
+    img = rng.integers(0, np.iinfo(dtype).max + 1, shape).astype(dtype)
+    path = tmp_path / "w.png"
+    fio.write_png(path, img)
+    raw = path.read_bytes()
+    samples = img.shape[2] if img.ndim == 3 else 1
+    width, height, depth, ctype, _, _, interlace = struct.unpack(">IIBBBBB", raw[16:29])
+    assert (width, height, depth, ctype, interlace) == (
+        shape[1], shape[0], 8 * img.itemsize, pm.CTYPE[samples], 0)
+    back = fio.read_png(path)
+    assert back.dtype == dtype
     np.testing.assert_array_equal(back, img)
 
 
-def test_builtin_png_decoder_against_pillow(rng, tmp_path):
-    """pillow's encoder picks a filter per row (libpng-style adaptive
-    filtering): our decoder must read every row of its output."""
+def test_png_filters_of_libpng_and_pillow(tmp_path, rng):
+    """Files whose rows use the Up, Average and Paeth filters (libpng's
+    choice per row; pillow's optimize): read back exactly; pillow, an
+    independent decoder, reads our 16-bit grey as we wrote it."""
     Image = pytest.importorskip("PIL.Image")
+    import imagecodecs
+
     yy, xx = np.mgrid[0:48, 0:64]
     img = np.stack([(xx * 4) % 256, (yy * 5) % 256, (xx * yy) % 256], axis=2)
     img = (img + rng.integers(0, 3, img.shape)).astype(np.uint8)
     img[:, 32:] = rng.integers(0, 256, (48, 32, 3))
     path = tmp_path / "p.png"
     Image.fromarray(img).save(path, optimize=True)
-    np.testing.assert_array_equal(fio._png_decode(path.read_bytes(), path), img)
-    # pillow reads our 16-bit grey PNG as we wrote it (an independent decoder)
+    np.testing.assert_array_equal(fio.read_png(path), img)
+    img16 = (img.astype(np.uint16) * 257 + rng.integers(0, 200, img.shape)).astype(np.uint16)
+    for name in ("UP", "AVG", "PAETH", "ALL"):
+        f = getattr(imagecodecs.PNG.FILTER, name)
+        path.write_bytes(imagecodecs.png_encode(img16, filter=f))
+        np.testing.assert_array_equal(fio.read_png(path), img16)
     g16 = rng.integers(0, 65536, (9, 10)).astype(np.uint16)
     fio.write_png(tmp_path / "g16.png", g16)
     with Image.open(tmp_path / "g16.png") as im:
         np.testing.assert_array_equal(np.array(im).astype(np.uint16), g16)
 
 
-@pytest.mark.parametrize("shape", [(5, 8), (5, 8, 3), (5, 8, 4)])
-def test_png_16bit_round_trip_needs_no_pillow(tmp_path, rng, monkeypatch, shape):
-    monkeypatch.setitem(sys.modules, "PIL", None)
-    monkeypatch.setitem(sys.modules, "PIL.Image", None)
-    img = rng.integers(0, 65536, shape).astype(np.uint16)
-    fio.write_png(tmp_path / "a.png", img)
-    back = fio.read_png(tmp_path / "a.png")
-    assert back.dtype == np.uint16
-    np.testing.assert_array_equal(back, img)
-
-
-@pytest.mark.parametrize("shape", [(5, 8), (5, 8, 2), (5, 8, 3), (5, 8, 4)])
-def test_png_8bit_round_trip_through_pillow(tmp_path, rng, shape):
-    pytest.importorskip("PIL.Image")
-    img = rng.integers(0, 256, shape).astype(np.uint8)
-    fio.write_png(pathlib.Path(tmp_path) / "a.png", img)
-    back = fio.read_png(str(tmp_path / "a.png"))
-    assert back.dtype == np.uint8
-    np.testing.assert_array_equal(back, img)
-    np.testing.assert_array_equal(fio.read_image(tmp_path / "a.png"), img)
-
-
-def test_png_palette_and_mask_through_pillow(tmp_path):
+def test_png_low_bit_depths_palette_and_transparency(tmp_path):
+    """1/2/4-bit grey scaled to 0..255, palette to RGB, tRNS to alpha."""
     Image = pytest.importorskip("PIL.Image")
     im = Image.new("P", (4, 3))
     im.putpalette([0, 0, 0, 255, 128, 7] + [0] * 762)
@@ -326,24 +336,33 @@ def test_png_palette_and_mask_through_pillow(tmp_path):
     rgb = fio.read_png(tmp_path / "pal.png")
     assert rgb.shape == (3, 4, 3)
     assert rgb[2, 1].tolist() == [255, 128, 7] and rgb[0, 0].tolist() == [0, 0, 0]
+    # 2-bit grey: values 0..3 packed four to a byte, MSB first -> 0, 85, 170, 255
+    row = bytes([0b00011011])
+    path = tmp_path / "g2.png"
+    path.write_bytes(pm.png(np.zeros((1, 4), np.uint8), body=b"\0" + row, depth=2, ctype=0))
+    assert fio.read_png(path).tolist() == [[0, 85, 170, 255]]
+    # 8-bit grey with tRNS: the transparent value gets alpha 0
+    path.write_bytes(pm.png(np.array([[5, 9]], np.uint8),
+                            before=pm.chunk(b"tRNS", struct.pack(">H", 9))))
+    assert fio.read_png(path).tolist() == [[[5, 255], [9, 0]]]
     mask = np.zeros((3, 4), bool)
     mask[0, 1:3] = True
     fio.write_png(tmp_path / "m.png", mask)
     np.testing.assert_array_equal(fio.read_mask(tmp_path / "m.png"), mask)
 
 
-def test_png_without_pillow_names_the_package(tmp_path, monkeypatch):
-    monkeypatch.setitem(sys.modules, "PIL", None)
-    monkeypatch.setitem(sys.modules, "PIL.Image", None)
-    with pytest.raises(fio.MissingDependencyError, match=r"pillow.*pip install pillow"):
+def test_png_without_imagecodecs_names_the_package(tmp_path, monkeypatch):
+    (tmp_path / "b.png").write_bytes(pm.png(np.zeros((3, 3), np.uint8)))
+    monkeypatch.setitem(sys.modules, "imagecodecs", None)
+    with pytest.raises(fio.MissingDependencyError, match=r"imagecodecs.*pip install imagecodecs"):
         fio.write_png(tmp_path / "a.png", np.zeros((3, 3), np.uint8))
-    (tmp_path / "b.png").write_bytes(fio._png_encode(np.zeros((3, 3), np.uint8)))
-    with pytest.raises(ImportError, match="pillow"):
+    assert not (tmp_path / "a.png").exists()
+    with pytest.raises(ImportError, match="imagecodecs"):
         fio.read_png(tmp_path / "b.png")
 
 
 def _png_bytes(rng):
-    return fio._png_encode(rng.integers(0, 65536, (6, 5, 3)).astype(np.uint16))
+    return pm.png(rng.integers(0, 65536, (6, 5, 3)).astype(np.uint16))
 
 
 def test_png_bad_signature(tmp_path, rng):
@@ -362,6 +381,28 @@ def test_png_bad_crc(tmp_path, rng):
         fio.read_png(path)
 
 
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+@pytest.mark.parametrize("where", ["tEXt before IDAT", "tEXt after IDAT", "IHDR", "IEND"])
+def test_png_bad_crc_anywhere_is_refused(tmp_path, rng, dtype, where):
+    """libpng only warns about an ancillary chunk's bad CRC and imagecodecs
+    does not read past the image data: an 8-bit PNG with a damaged tEXt or
+    IEND loaded silently through pillow.  Every reader refuses it now."""
+    img = rng.integers(0, np.iinfo(dtype).max + 1, (4, 5)).astype(dtype)
+    text = pm.chunk(b"tEXt", b"key\0value", bad_crc=True)
+    raw = bytearray(pm.png(img, before=text if where == "tEXt before IDAT" else b"",
+                           after=text if where == "tEXt after IDAT" else b""))
+    if where == "IHDR":
+        raw[29] ^= 1
+    elif where == "IEND":
+        raw[-1] ^= 1
+    path = tmp_path / "crc.png"
+    path.write_bytes(bytes(raw))
+    name = where.split()[0]
+    for reader in (fio.read_png, fio.read_image, fio.read_gray, fio.read_mask):
+        with _raises_format(path, "CRC mismatch", name):
+            reader(path)
+
+
 def test_png_truncated(tmp_path, rng):
     raw = _png_bytes(rng)
     path = tmp_path / "cut.png"
@@ -377,31 +418,48 @@ def test_png_truncated(tmp_path, rng):
 
 
 def test_png_image_data_wrong_size(tmp_path, rng):
+    """The image data must inflate to exactly the header's size: one row
+    short, one byte long, or a stream cut before its end are refused (libpng
+    would only warn about the extra data)."""
     img = rng.integers(0, 65536, (6, 5, 3)).astype(np.uint16)
-    raw = fio._png_encode(img)
-    # the same IDAT under an IHDR claiming one more row
-    ihdr = struct.pack(">IIBBBBB", 5, 7, 16, 2, 0, 0, 0)
-    chunk = struct.pack(">I", 13) + b"IHDR" + ihdr + struct.pack(
-        ">I", zlib.crc32(b"IHDR" + ihdr) & 0xFFFFFFFF)
     path = tmp_path / "rows.png"
-    path.write_bytes(raw[:8] + chunk + raw[33:])
+    path.write_bytes(pm.png(img, size=(5, 7)))   # the same rows under a header of 7
     with _raises_format(path, "after decompression", "truncated"):
         fio.read_png(path)
+    path.write_bytes(pm.png(img, body=pm.image_data(img) + b"\0"))
+    with _raises_format(path, "too long"):
+        fio.read_png(path)
+    cut = zlib.compressobj()
+    stream = cut.compress(pm.image_data(img)) + cut.flush(zlib.Z_SYNC_FLUSH)  # no final block
+    path.write_bytes(pm.SIGNATURE + pm.ihdr(5, 6, 16, 2) + pm.chunk(b"IDAT", stream)
+                     + pm.chunk(b"IEND", b""))
+    with _raises_format(path, "cut short"):
+        fio.read_png(path)
+    path.write_bytes(pm.SIGNATURE + pm.ihdr(5, 6, 16, 2)
+                     + pm.chunk(b"IDAT", zlib.compress(pm.image_data(img)) + b"junk")
+                     + pm.chunk(b"IEND", b""))
+    with _raises_format(path, "after the end of the compressed"):
+        fio.read_png(path)
 
 
-def test_png_corrupt_zlib_stream(tmp_path):
-    payload = b"this is not zlib data"
-    ihdr = struct.pack(">IIBBBBB", 2, 2, 16, 0, 0, 0, 0)
-
-    def chunk(kind, data):
-        return (struct.pack(">I", len(data)) + kind + data
-                + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF))
-
+def test_png_corrupt_zlib_stream_and_filter(tmp_path):
     path = tmp_path / "z.png"
-    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", payload)
-                     + chunk(b"IEND", b""))
+    path.write_bytes(pm.SIGNATURE + pm.ihdr(2, 2, 16, 0) + pm.chunk(b"IDAT", b"not zlib data")
+                     + pm.chunk(b"IEND", b""))
     with _raises_format(path, "corrupt PNG image data"):
         fio.read_png(path)
+    img = np.zeros((2, 2), np.uint16)
+    path.write_bytes(pm.png(img, body=b"\x07" + bytes(4) + b"\0" + bytes(4)))
+    with _raises_format(path, "corrupt PNG", "filter"):
+        fio.read_png(path)
+
+
+def test_png_bad_header_fields(tmp_path):
+    path = tmp_path / "h.png"
+    for depth, ctype in ((16, 3), (4, 2), (8, 5), (3, 0)):
+        path.write_bytes(pm.png(np.zeros((2, 2), np.uint8), depth=depth, ctype=ctype))
+        with _raises_format(path, "bad PNG header", f"bit depth {depth}"):
+            fio.read_png(path)
 
 
 # ---------------------------------------------------------------- KITTI
@@ -411,7 +469,7 @@ def test_kitti_round_trip_and_encoding(tmp_path, rng):
     flow[3, 4, 0] = 5e9
     path = tmp_path / "k.png"
     fio.write_kitti_flow(path, flow)
-    raw = fio._png_decode(path.read_bytes(), path)
+    raw = fio.read_png(path)
     assert raw.dtype == np.uint16 and raw.shape == (8, 9, 3)
     # R = u * 64 + 2^15, G = v * 64 + 2^15, B = valid
     assert raw[0, 0, 0] == flow[0, 0, 0] * 64 + 32768
@@ -439,7 +497,7 @@ def test_kitti_quantisation_and_clipping(tmp_path):
 
 def test_kitti_rejects_8bit_png(tmp_path):
     path = tmp_path / "eight.png"
-    path.write_bytes(fio._png_encode(np.zeros((3, 3, 3), np.uint8)))
+    path.write_bytes(pm.png(np.zeros((3, 3, 3), np.uint8)))
     with _raises_format(path, "KITTI", "16-bit"):
         fio.read_kitti_flow(path)
 
@@ -474,5 +532,8 @@ def test_read_gray_colour_and_16bit(tmp_path):
 
 def test_read_image_unknown_format(tmp_path):
     (tmp_path / "x.jpg").write_bytes(b"\xff\xd8\xff\xe0 jpeg")
-    with _raises_format(tmp_path / "x.jpg", "not a PGM/PPM or PNG"):
+    with _raises_format(tmp_path / "x.jpg", "corrupt or unsupported JPEG header"):
         fio.read_image(tmp_path / "x.jpg")
+    (tmp_path / "y.png").write_bytes(b"GIF9 not anything")
+    with _raises_format(tmp_path / "y.png", "not an image in a supported format", "GIF9"):
+        fio.read_image(tmp_path / "y.png")

@@ -125,10 +125,13 @@ def test_zero_flow_is_degenerate_for_every_translation_method(ctx):
     w, h, cam = CAMERAS[0]
     with ctx.plan(w, h, cam) as plan:
         for method in flowmotion.METHODS:
-            if method == "bh-rotation":
+            if method in ("bh-rotation", "auto"):
                 continue
             with pytest.raises(flowmotion.DegenerateError):
                 plan.estimate(np.zeros((h, w, 2), np.float32), method=method)
+        # auto chooses the model "none" instead
+        m = plan.estimate(np.zeros((h, w, 2), np.float32), method="auto")
+        assert m.model == "none" and not m.has_translation and not m.converged
 
 
 def test_dithering_is_seeded_and_deterministic(ctx, rng):

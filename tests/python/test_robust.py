@@ -27,7 +27,7 @@ def scene_with_mover(rng, noise=0.1):
 
 @pytest.mark.parametrize("method", ["bh-general", "bh-ml2", "subspace-whitened",
                                     "subspace-optimized"])
-@pytest.mark.parametrize("loss", ["cauchy", "tukey"])
+@pytest.mark.parametrize("loss", ["cauchy", "huber", "tukey"])
 def test_robust_ignores_a_quarter_moving_on_its_own(ctx, rng, method, loss):
     flow, cam, T, omega, mover = scene_with_mover(rng)
     with ctx.plan(flow.shape[1], flow.shape[0], cam) as plan:
@@ -45,14 +45,34 @@ def test_robust_ignores_a_quarter_moving_on_its_own(ctx, rng, method, loss):
     assert wts[mover].mean() < 0.05 and wts[~mover].mean() > 0.8
 
 
-def test_huber_is_not_enough_for_a_large_mover(ctx, rng):
-    """Huber's weights never reach zero: with a quarter of the image moving
-    on its own the fit drifts back towards least squares. It runs, returns
-    weights, and is documented as unsuitable for such scenes."""
-    flow, cam, T, _, mover = scene_with_mover(rng)
+@pytest.mark.parametrize("method", ["subspace-whitened", "subspace-optimized",
+                                    "subspace-unbiased", "subspace-dithered"])
+def test_robust_subspace_huber_keeps_the_tukey_rejections(ctx, rng, method):
+    """The subspace family reweights the constraint vectors; for Huber the
+    constraints of the Tukey pass's rejections stay rejected (Huber alone was
+    pulled 40-95 deg away by the mover's large tau), and the pixel-level
+    parts use the pixels of the kept constraints."""
+    flow, cam, T, omega, mover = scene_with_mover(rng)
     with ctx.plan(flow.shape[1], flow.shape[0], cam) as plan:
-        m = plan.estimate(flow, method="bh-general", robust="huber")
-    assert m.weights[mover].min() > 0
+        m = plan.estimate(flow, method=method, robust="huber")
+    assert np.degrees(ref.angle(m.T, T)) < 1.0
+    np.testing.assert_allclose(m.omega, omega, atol=5e-4)
+    assert m.weights[mover].mean() < 0.05 and m.weights[~mover].mean() > 0.8
+    assert 0 < m.T_sigma_deg < 1.0
+
+
+def test_non_redescending_losses_keep_tukeys_rejections(ctx, rng):
+    """Huber's and Cauchy's weights never reach zero: alone, with a quarter
+    of the image moving on its own, they drift back towards least squares
+    (Cauchy was 27.7 degrees off in issue 11). They run after a Tukey pass
+    from the least-median start, on the pixels Tukey kept, so the mover stays
+    out (weight 0) and T stays within 1 degree for every method."""
+    flow, cam, T, omega, mover = scene_with_mover(rng)
+    with ctx.plan(flow.shape[1], flow.shape[0], cam) as plan:
+        for loss in ("cauchy", "huber"):
+            m = plan.estimate(flow, method="bh-general", robust=loss)
+            assert m.weights[mover].max() < 0.05
+            assert np.degrees(ref.angle(m.T, T)) < 1.0
 
 
 def test_robust_on_clean_data_is_exact(ctx, rng):
@@ -72,8 +92,8 @@ def test_robust_bad_arguments(ctx, rng):
     with ctx.plan(flow.shape[1], flow.shape[0], cam) as plan:
         with pytest.raises(ValueError, match="robust must be"):
             plan.estimate(flow, method="bh-general", robust="l1")
-        with pytest.raises(ValueError, match="general-motion"):
-            plan.estimate(flow, method="bh-translation", robust="cauchy")
+        with pytest.raises(ValueError, match="robust by construction"):
+            plan.estimate(flow, method="auto", robust="cauchy")
         with pytest.raises(flowmotion.NoValidPixelsError):
             plan.estimate(np.full_like(flow, np.nan), method="bh-general", robust="tukey")
     m = flowmotion.estimate(flow, cam, method="bh-general", robust="tukey")
@@ -113,3 +133,79 @@ def read_pgm(path):
     assert parts[0] == b"P5"
     w, h = int(parts[1]), int(parts[2])
     return np.frombuffer(parts[4][: w * h], np.uint8).reshape(h, w).astype(np.float32)
+
+
+@pytest.mark.parametrize("loss", ["cauchy", "huber", "tukey"])
+def test_noise_free_field_keeps_every_pixel(ctx, rng, loss):
+    """On noise-free flow the residuals are float32 rounding (~1e-7 of the
+    flow), so the robust scale has a floor relative to the flow's magnitude
+    (robust.c): without it the scale came from the rounding itself and the
+    IRLS rejected many good pixels. Every loss keeps (nearly) every pixel at
+    full weight and the answer is exact to the rounding."""
+    w, h = 96, 72
+    cam = flowmotion.Camera(110, 110, 47.5, 35.5)
+    depth = ref.random_depth(rng, w, h)
+    T = ref.unit((0.3, -0.2, 0.9))
+    omega = (0.004, -0.003, 0.006)
+    Tl = ref.unit((1.0, 0.2, 0.1))
+    cases = [("bh-general", T, omega), ("bh-ml2", T, omega), ("bh-translation", Tl, (0, 0, 0)),
+             ("bh-lagrange", Tl, (0, 0, 0)), ("bh-rotation", (0, 0, 0), omega)]
+    with ctx.plan(w, h, cam) as plan:
+        for method, Tt, om in cases:
+            flow = ref.motion_field(w, h, cam, Tt, om, depth).astype(np.float32)
+            m = plan.estimate(flow, method=method, robust=loss)
+            kept = np.mean(m.weights > 0.99)
+            assert kept > 0.999, (method, kept)
+            if method != "bh-rotation":
+                assert ref.angle(m.T, Tt) < 1e-5, method
+            np.testing.assert_allclose(m.omega, om, atol=1e-7)
+
+
+@pytest.mark.parametrize("method", ["bh-translation", "bh-lagrange", "bh-translation-wz"])
+def test_robust_translation_methods_ignore_a_quarter_mover(ctx, rng, method):
+    """The translation-only methods are robust too (issue 11 item 4; they
+    were refused before): LMedS from summed tile moments, IRLS with Omega = 0,
+    every loss within 1 degree with a quarter of the image moving on its own
+    at 2% noise."""
+    w, h = 160, 120
+    cam = flowmotion.Camera.from_fov(w, h, 60)
+    T = ref.unit((0.4, -0.1, 0.9))
+    depth = ref.random_depth(rng, w, h, 2, 10)
+    flow = ref.motion_field(w, h, cam, T, (0, 0, 0), depth)
+    other = ref.motion_field(w, h, cam, ref.unit((-0.8, 0.3, 0.5)), (0, 0, 0), depth * 0.5)
+    mover = np.zeros((h, w), bool)
+    mover[: h // 2, : w // 2] = True
+    flow[mover] = other[mover]
+    flow = (flow + rng.normal(0, 0.02 * np.sqrt(np.mean(flow ** 2)), flow.shape))
+    flow = flow.astype(np.float32)
+    with ctx.plan(w, h, cam) as plan:
+        plain = plan.estimate(flow, method=method)
+        assert np.degrees(ref.angle(plain.T, T)) > 5
+        for loss in ("cauchy", "huber", "tukey"):
+            m = plan.estimate(flow, method=method, robust=loss)
+            err = np.degrees(ref.angle(m.T, T))
+            assert err < 1.0, (loss, err)
+            assert m.model == "translation" and m.weights[mover].mean() < 0.05
+
+
+def test_robust_weights_are_zero_at_invalid_pixels(ctx, rng):
+    """Motion.weights is 0 at every NaN or masked pixel, for every method and
+    loss. The subspace family gave each pixel its nearest patch's verdict, so
+    a NaN pixel between the patches got weight 1 (found by fuzz_api)."""
+    w, h = 64, 48
+    cam = flowmotion.Camera(60, 60, 31.5, 23.5)
+    T = ref.unit((0.3, -0.2, 1.0))
+    flow = ref.motion_field(w, h, cam, T, (0.003, -0.002, 0.004),
+                            ref.random_depth(rng, w, h)).astype(np.float32)
+    flow += rng.normal(0, 0.02, flow.shape).astype(np.float32)
+    bad = rng.random((h, w)) < 0.004
+    flow[bad] = np.nan
+    mask = np.ones((h, w), np.uint8)
+    mask[20:28, 10:30] = 0
+    invalid = bad | (mask == 0)
+    with ctx.plan(w, h, cam) as plan:
+        for method in flowmotion.METHODS:
+            for loss in ((None,) if method == "auto" else ("tukey", "cauchy", "huber")):
+                m = plan.estimate(flow, method=method, robust=loss, mask=mask)
+                assert m.weights is not None, (method, loss)
+                assert np.all(np.asarray(m.weights)[invalid] == 0), (method, loss)

@@ -97,7 +97,11 @@ def test_moving_region_and_outliers(ctx):
     assert sc.moving.sum() == 30 * 40 and sc.moving[10:40, 20:60].all()
     assert sc.outliers.sum() == round(0.02 * W * H)
     rigid_field = synth.motion_field(CAM, W, H, T_OFF, OMEGA, sc.depth)
-    np.testing.assert_allclose(sc.clean[~sc.moving], rigid_field[~sc.moving], rtol=1e-12)
+    # sc.depth is Z / |T| with |T| = np.linalg.norm(T_OFF), 1 to within an ulp
+    # that depends on the BLAS kernel: the two fields agree to a few ulps of
+    # their largest terms (not relative to a component that cancels to ~0)
+    np.testing.assert_allclose(sc.clean[~sc.moving], rigid_field[~sc.moving], rtol=1e-12,
+                               atol=100 * np.finfo(float).eps * np.abs(rigid_field).max())
     assert np.abs(sc.clean[sc.moving] - rigid_field[sc.moving]).min() > 0
     keep = sc.rigid & ~sc.outliers
     np.testing.assert_allclose(sc.flow[keep], sc.clean[keep].astype(np.float32))

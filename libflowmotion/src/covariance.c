@@ -1,0 +1,465 @@
+/* covariance.c - how far to trust an estimate: the first-order covariance of
+ * the estimator's own equations, as a sandwich.
+ *
+ * An estimate theta (the tangent-plane coordinates t1, t2 of T and Omega)
+ * minimises sum_i w_i e_i(theta)^2 for a per-pixel residual e of the
+ * method's objective (kernels/covariance.cl lists them: ML_2 [BH] eq. 17 /
+ * [EB] eq. 14, ML_ab [BH] eq. 72-74, translation-only [BH] eq. 37,
+ * rotation [BH] eq. 63). Perturbing the normal equations sum w e J = 0 to
+ * first order in the flow noise gives delta theta = -H^-1 sum w e J with the
+ * Gauss-Newton matrix H = sum w J J^T (its T block less the share the flow
+ * noise contributes through J itself, which is all of it when there is no
+ * translational signal: kernels/covariance.cl), so
+ *   cov = kappa * n / (n - p) * H^-1 S H^-1,  S = sum w^2 e^2 J J^T,
+ * S being the heteroscedasticity-consistent estimate (White's HC0, with the
+ * HC1 factor n / (n - p)) of the covariance of sum w e J when the pixels'
+ * errors are independent, and kappa >= 1 the variance inflation of
+ * correlated residuals (estimated flow is smooth): kappa = (1 + 2 sum_k
+ * rho_x(k)) (1 + 2 sum_k rho_y(k)), the lag correlations of the residual
+ * image summed (trapezoid rule over the lags 1, 2, 3, 4, 6, ..., 64) up to
+ * the first lag whose correlation is below 2 / sqrt(pairs) (Sokal's
+ * window), for a separable correlation model. For independent pixels
+ * kappa ~ 1 + O(1 / sqrt(n)).
+ *
+ * When H is singular (to 1e-12 after Jacobi scaling), the T block's rms
+ * angle would exceed 180 degrees, or the translation is weak on the
+ * weighted pixels (as FM_FLAG_WEAK_TRANSLATION: after the rotation the rms
+ * flow along A T at most twice the rms across it, here with the weights of
+ * the sums: a linearisation around such a T describes the noise, e.g. ML_2
+ * then reported 1-20 degrees on pure rotations, from the pixels near the
+ * focus of expansion it chose), T is undetermined: the T block is reported as (pi^2 / 2) I (T_sigma_deg =
+ * 180) and Omega's block is its covariance given T.
+ *
+ * Threads: uses the plan's kernels and buffers (one thread per plan). */
+#include <float.h>
+#include <lapacke.h>
+#include <math.h>
+#include <string.h>
+
+#include "passes.h"
+
+#define FM_PI 3.14159265358979323846
+/* the variance of an undetermined Omega component (never reached by the
+ * estimators, which refuse a singular rotation system first) */
+#define FM_OMEGA_UNDETERMINED 1e300
+
+static const int lag_values[FM_NLAGS] = {1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64};
+
+void fm__tangent_basis(const double T[3], double e1[3], double e2[3])
+{
+    int ax = 0;
+    for (int i = 1; i < 3; ++i)
+        if (fabs(T[i]) < fabs(T[ax]))
+            ax = i;
+    const double a[3] = {ax == 0, ax == 1, ax == 2};
+    e1[0] = T[1] * a[2] - T[2] * a[1];
+    e1[1] = T[2] * a[0] - T[0] * a[2];
+    e1[2] = T[0] * a[1] - T[1] * a[0];
+    const double n = sqrt(e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2]);
+    for (int i = 0; i < 3; ++i)
+        e1[i] /= n;
+    e2[0] = T[1] * e1[2] - T[2] * e1[1];
+    e2[1] = T[2] * e1[0] - T[0] * e1[2];
+    e2[2] = T[0] * e1[1] - T[1] * e1[0];
+}
+
+/* 1 + 2 sum_{k >= 1} rho(k) along one direction (0 = x, 1 = y) */
+static double axis_factor(const double *s, int dir)
+{
+    double area = 0, pk = 0, pr = 1; /* trapezoid from lag 0, where rho = 1 */
+    for (int L = 0; L < FM_NLAGS; ++L) {
+        const double *q = s + (L * 2 + dir) * 4;
+        const double n = q[0], ab = q[1], aa = q[2], bb = q[3];
+        if (!(n >= 10 && aa > 0 && bb > 0))
+            break;
+        const double r = ab / sqrt(aa * bb);
+        if (!(r >= 2 / sqrt(n)))
+            break;
+        area += 0.5 * (pr + r) * (lag_values[L] - pk);
+        pk = lag_values[L];
+        pr = r;
+    }
+    /* sum_{k=1}^{K} rho(k) ~ area from 0 to K - rho(0)/2 + rho(K)/2 */
+    const double sum = pk > 0 ? area - 0.5 + 0.5 * pr : 0.0;
+    return fmax(1.0, 1.0 + 2.0 * sum);
+}
+
+double fm__kappa_from_lags(const double sums[FM_NLAGROW])
+{
+    const double k = axis_factor(sums, 0) * axis_factor(sums, 1);
+    return isfinite(k) ? k : 1.0;
+}
+
+void fm__lag_sums_host(const float *g, int w, int h, double sums[FM_NLAGROW])
+{
+    memset(sums, 0, FM_NLAGROW * sizeof(double));
+    for (int L = 0; L < FM_NLAGS; ++L) {
+        const int k = lag_values[L];
+        double *qx = sums + (L * 2) * 4, *qy = sums + (L * 2 + 1) * 4;
+        for (int r = 0; r < h; ++r)
+            for (int c = 0; c < w; ++c) {
+                const double a = g[(size_t)r * w + c];
+                if (a != a)
+                    continue;
+                if (c + k < w) {
+                    const double b = g[(size_t)r * w + c + k];
+                    if (b == b) {
+                        qx[0] += 1; qx[1] += a * b; qx[2] += a * a; qx[3] += b * b;
+                    }
+                }
+                if (r + k < h) {
+                    const double b = g[(size_t)(r + k) * w + c];
+                    if (b == b) {
+                        qy[0] += 1; qy[1] += a * b; qy[2] += a * a; qy[3] += b * b;
+                    }
+                }
+            }
+    }
+}
+
+static void unpack5(const double *packed, double m[25])
+{
+    int k = 0;
+    for (int a = 0; a < 5; ++a)
+        for (int b = a; b < 5; ++b, ++k)
+            m[a * 5 + b] = m[b * 5 + a] = packed[k];
+}
+
+fm_status fm__jacobian_sums(fm_plan *p, fm_objective obj, const double T[3],
+                            const double omega[3], cl_mem weights, fm_jac_sums *js,
+                            double *kappa)
+{
+    double e1[3] = {0, 0, 0}, e2[3] = {0, 0, 0};
+    const int rot = obj == FM_OBJ_ROTATION;
+    if (!rot)
+        fm__tangent_basis(T, e1, e2);
+    const int trans = obj == FM_OBJ_ML2_TRANSLATION || obj == FM_OBJ_MLAB_TRANSLATION;
+    const int kobj = obj == FM_OBJ_ML2_OMEGA ? FM_OBJ_ML2 : (int)obj;
+    const double t3[3] = {rot ? 0 : T[0], rot ? 0 : T[1], rot ? 0 : T[2]};
+    const double w3[3] = {trans ? 0 : omega[0], trans ? 0 : omega[1], trans ? 0 : omega[2]};
+    const double px2 = p->camera.fx * p->camera.fy;
+    const int sum_step = p->cov_row_step;
+    /* pixels within 2 px of the focus of expansion carry no T information
+     * (kernels/covariance.cl) */
+    const double amin2 = rot ? 0 : fmax(4 * T[2] * T[2] / px2, 1e-12);
+    double sum[FM_NCOV];
+    size_t srows;
+    fm_status s = fm__pass_jacobian(p, &p->field, t3, w3, e1, e2, kobj, weights, sum_step, amin2,
+                                    p->cov_res, sum, &srows);
+    if (s != FM_OK)
+        return s;
+    const size_t rows = (size_t)p->height;
+    /* sampled rows stand for their blocks of sum_step rows: scale by the
+     * sampling fraction (exact, 1, when every row is used) */
+    const double scale = (double)rows / (double)srows;
+    if (sum_step > 1)
+        for (int j = 0; j < FM_NCOV; ++j)
+            sum[j] *= scale;
+    js->n = sum[0];
+    js->sw = sum[1];
+    js->se2 = sum[2];
+    js->sepx = sum[3];
+    unpack5(sum + 4, js->H);
+    unpack5(sum + 19, js->S);
+    /* the translation evidence of the weighted pixels, as
+     * fm__check_translation's: the rms flow along A T (after Omega) at most
+     * twice the rms flow across it */
+    js->along = sum[37];
+    js->weak = obj != FM_OBJ_ROTATION && !(sum[37] > 4 * sum[3] / px2);
+    /* the signal's information: H_TT less the noise's share (covariance.cl) */
+    js->H[0] -= sum[34];
+    js->H[1] -= sum[35];
+    js->H[5] -= sum[35];
+    js->H[6] -= sum[36];
+    memcpy(js->N, sum + 34, sizeof js->N);
+    memcpy(js->g, sum + 38, sizeof js->g);
+    if (!kappa)
+        return FM_OK;
+    /* the residual correlations of the image just written */
+    double lags[FM_NLAGROW];
+    if ((s = fm__pass_lagcorr(p, p->cov_res, p->lag_row_step, lags)) != FM_OK)
+        return s;
+    *kappa = fm__kappa_from_lags(lags);
+    return FM_OK;
+}
+
+/* Over the parameters idx[0..np-1]: Hi = H^-1 (Jacobi-scaled, by the
+ * eigen-decomposition) and C = scale * Hi S Hi, written to the idx rows and
+ * columns of 5 x 5 arrays. Returns 0 (and writes nothing) when H is singular
+ * there: a non-positive diagonal, or an eigenvalue of the scaled matrix
+ * (unit diagonal) below 1e-12 of the largest. */
+static int sandwich(const fm_jac_sums *js, const int *idx, int np, double scale, double C[25],
+                    double Hi_out[25])
+{
+    double d[5], A[25], vals[5], Hi[25] = {0};
+    for (int i = 0; i < np; ++i) {
+        const double h = js->H[idx[i] * 6];
+        if (!(h > 0) || !isfinite(h))
+            return 0;
+        d[i] = 1 / sqrt(h);
+    }
+    for (int i = 0; i < np; ++i)
+        for (int j = 0; j < np; ++j)
+            A[i * np + j] = js->H[idx[i] * 5 + idx[j]] * d[i] * d[j];
+    if (fm__dsyev_rows(np, A, vals) != 0) /* LAPACKE_dsyev, row-major, no allocation */
+        return 0;
+    if (!(vals[0] > 1e-12 * vals[np - 1]))
+        return 0;
+    for (int i = 0; i < np; ++i)
+        for (int j = 0; j < np; ++j) {
+            double s = 0;
+            for (int k = 0; k < np; ++k)
+                s += A[i * np + k] * A[j * np + k] / vals[k];
+            Hi[i * np + j] = s * d[i] * d[j];
+        }
+    double HS[25];
+    for (int i = 0; i < np; ++i)
+        for (int j = 0; j < np; ++j) {
+            double s = 0;
+            for (int k = 0; k < np; ++k)
+                s += Hi[i * np + k] * js->S[idx[k] * 5 + idx[j]];
+            HS[i * np + j] = s;
+        }
+    for (int i = 0; i < np; ++i)
+        for (int j = 0; j < np; ++j) {
+            double s = 0;
+            for (int k = 0; k < np; ++k)
+                s += HS[i * np + k] * Hi[k * np + j];
+            C[idx[i] * 5 + idx[j]] = scale * s;
+            if (Hi_out)
+                Hi_out[idx[i] * 5 + idx[j]] = Hi[i * np + j];
+        }
+    for (int i = 0; i < np; ++i) /* exactly symmetric */
+        for (int j = 0; j < i; ++j)
+            C[idx[i] * 5 + idx[j]] = C[idx[j] * 5 + idx[i]] =
+                0.5 * (C[idx[i] * 5 + idx[j]] + C[idx[j] * 5 + idx[i]]);
+    for (int i = 0; i < np; ++i)
+        if (!isfinite(C[idx[i] * 6]) || C[idx[i] * 6] < 0)
+            return 0;
+    return 1;
+}
+
+static const int IDX_ALL[5] = {0, 1, 2, 3, 4}, IDX_OMEGA[3] = {2, 3, 4};
+
+/* the T block undetermined: (pi^2/2) I, no correlation with Omega */
+static void cap_t_block(double C[25])
+{
+    for (int i = 0; i < 5; ++i)
+        for (int j = 0; j < 5; ++j)
+            if (i < 2 || j < 2)
+                C[i * 5 + j] = 0;
+    C[0] = C[6] = 0.5 * FM_PI * FM_PI;
+}
+
+static void finish(fm_motion *out, const double C[25], int has_t, double sepx, double den,
+                   double kappa)
+{
+    for (int i = 0; i < 5; ++i) /* exactly symmetric */
+        for (int j = 0; j < 5; ++j)
+            out->cov[i * 5 + j] = i <= j ? C[i * 5 + j] : C[j * 5 + i];
+    out->T_sigma_deg = has_t ? sqrt(fmax(C[0] + C[6], 0.0)) * 180 / FM_PI : 0;
+    out->sigma_px = den > 0 && sepx > 0 ? sqrt(sepx / den) : 0;
+    out->kappa = kappa;
+}
+
+fm_status fm__covariance(fm_plan *p, fm_objective obj, cl_mem weights, fm_motion *out)
+{
+    memset(out->cov, 0, sizeof out->cov);
+    memset(out->tangent, 0, sizeof out->tangent);
+    out->T_sigma_deg = out->sigma_px = 0;
+    out->kappa = 1;
+    const int rot = obj == FM_OBJ_ROTATION, given_t = obj == FM_OBJ_ML2_OMEGA;
+    const int trans = obj == FM_OBJ_ML2_TRANSLATION || obj == FM_OBJ_MLAB_TRANSLATION;
+    const int has_t = !rot && !given_t, has_omega = !trans;
+    fm_jac_sums js;
+    double kappa = 1;
+    fm_status s = fm__jacobian_sums(p, obj, out->T, out->omega, weights, &js, &kappa);
+    if (s != FM_OK)
+        return s;
+    if (!rot) {
+        double e1[3], e2[3];
+        fm__tangent_basis(out->T, e1, e2);
+        memcpy(out->tangent, e1, sizeof e1);
+        memcpy(out->tangent + 3, e2, sizeof e2);
+    }
+    const int *idx = has_t ? (has_omega ? IDX_ALL : IDX_ALL) : IDX_OMEGA;
+    const int np = has_t ? (has_omega ? 5 : 2) : 3;
+    /* observations: one per pixel, two for the 2-D rotation residual */
+    const double nobs = rot ? 2 * js.n : js.n, wobs = rot ? 2 * js.sw : js.sw;
+    double C[25] = {0};
+    int ok = nobs > np && sandwich(&js, idx, np, kappa * nobs / (nobs - np), C, NULL);
+    if (has_t && (!ok || !(C[0] + C[6] <= FM_PI * FM_PI) ||
+                  js.weak)) {
+        /* T undetermined; Omega (if estimated) given T */
+        memset(C, 0, sizeof C);
+        cap_t_block(C);
+        if (has_omega && !(nobs > 3 &&
+                           sandwich(&js, IDX_OMEGA, 3, kappa * nobs / (nobs - 3), C, NULL)))
+            C[12] = C[18] = C[24] = FM_OMEGA_UNDETERMINED;
+    } else if (!has_t && !ok) {
+        C[12] = C[18] = C[24] = FM_OMEGA_UNDETERMINED;
+    }
+    finish(out, C, has_t, js.sepx, wobs - np, kappa);
+    return FM_OK;
+}
+
+fm_status fm__gauss_newton_step(fm_plan *p, const double T[3], const double omega[3],
+                                cl_mem weights, double step[5], int *ok)
+{
+    *ok = 0;
+    fm_jac_sums js;
+    fm_status s = fm__jacobian_sums(p, FM_OBJ_ML2, T, omega, weights, &js, NULL);
+    if (s != FM_OK)
+        return s;
+    if (!(js.n > 5))
+        return FM_OK;
+    /* the step minimises sum w (e + J d)^2: the whole H, the noise's share
+     * included */
+    double C[25] = {0}, Hi[25] = {0};
+    js.H[0] += js.N[0];
+    js.H[1] += js.N[1];
+    js.H[5] += js.N[1];
+    js.H[6] += js.N[2];
+    if (!sandwich(&js, IDX_ALL, 5, 1.0, C, Hi))
+        return FM_OK;
+    for (int i = 0; i < 5; ++i) {
+        double v = 0;
+        for (int j = 0; j < 5; ++j)
+            v += Hi[i * 5 + j] * js.g[j];
+        step[i] = -v;
+    }
+    *ok = 1;
+    return FM_OK;
+}
+
+fm_status fm__covariance_given_t_block(fm_plan *p, cl_mem weights, const double Ctt[4],
+                                       double kappa_t, fm_motion *out)
+{
+    memset(out->cov, 0, sizeof out->cov);
+    fm_jac_sums js;
+    double kappa = 1, e1[3], e2[3];
+    fm_status s = fm__jacobian_sums(p, FM_OBJ_ML2, out->T, out->omega, weights, &js, &kappa);
+    if (s != FM_OK)
+        return s;
+    fm__tangent_basis(out->T, e1, e2);
+    memcpy(out->tangent, e1, sizeof e1);
+    memcpy(out->tangent + 3, e2, sizeof e2);
+    double C[25] = {0}, Hi[25] = {0};
+    const double nobs = js.n;
+    int t_ok = Ctt != NULL;
+    for (int i = 0; t_ok && i < 4; ++i)
+        t_ok = isfinite(Ctt[i]);
+    t_ok = t_ok && Ctt[0] >= 0 && Ctt[3] >= 0 && Ctt[0] + Ctt[3] <= FM_PI * FM_PI &&
+           !js.weak;
+    /* Omega given T ([EB] eq. 14), over the pixels' own noise */
+    const int ok = nobs > 5 && sandwich(&js, IDX_OMEGA, 3, kappa * nobs / (nobs - 5), C, Hi);
+    if (!ok)
+        C[12] = C[18] = C[24] = FM_OMEGA_UNDETERMINED;
+    if (!t_ok) {
+        cap_t_block(C);
+    } else {
+        C[0] = Ctt[0]; C[1] = Ctt[1]; C[5] = Ctt[2]; C[6] = Ctt[3];
+        if (ok) {
+            /* G = dOmega/dT = -H_OO^-1 H_OT (3 x 2): Omega follows T */
+            double G[3][2];
+            for (int i = 0; i < 3; ++i)
+                for (int t = 0; t < 2; ++t) {
+                    double g = 0;
+                    for (int k = 0; k < 3; ++k)
+                        g -= Hi[(2 + i) * 5 + 2 + k] * js.H[(2 + k) * 5 + t];
+                    G[i][t] = g;
+                }
+            for (int i = 0; i < 3; ++i) {
+                for (int t = 0; t < 2; ++t) { /* Cov(Omega, t) = G Ctt */
+                    const double c = G[i][0] * Ctt[t] + G[i][1] * Ctt[2 + t];
+                    C[(2 + i) * 5 + t] = C[t * 5 + 2 + i] = c;
+                }
+                for (int j = 0; j < 3; ++j) { /* + G Ctt G^T */
+                    double c = 0;
+                    for (int a = 0; a < 2; ++a)
+                        for (int b = 0; b < 2; ++b)
+                            c += G[i][a] * Ctt[a * 2 + b] * G[j][b];
+                    C[(2 + i) * 5 + 2 + j] += c;
+                }
+            }
+        }
+    }
+    finish(out, C, 1, js.sepx, js.sw - 5, kappa_t);
+    return FM_OK;
+}
+
+fm_status fm__covariance_in_plane(fm_plan *p, const double v3[3], double var_o, fm_motion *out)
+{
+    memset(out->cov, 0, sizeof out->cov);
+    fm_jac_sums js, jr;
+    double kappa = 1, e1[3], e2[3];
+    fm_status s = fm__jacobian_sums(p, FM_OBJ_ML2, out->T, out->omega, NULL, &js, &kappa);
+    if (s != FM_OK)
+        return s;
+    const double *T = out->T;
+    fm__tangent_basis(T, e1, e2);
+    memcpy(out->tangent, e1, sizeof e1);
+    memcpy(out->tangent + 3, e2, sizeof e2);
+    /* the in-plane direction e_phi = v3 x T and the out-of-plane one (v3
+     * on T's tangent plane), in tangent coordinates: the columns of R */
+    double ep[3] = {v3[1] * T[2] - v3[2] * T[1], v3[2] * T[0] - v3[0] * T[2],
+                    v3[0] * T[1] - v3[1] * T[0]};
+    const double vt = v3[0] * T[0] + v3[1] * T[1] + v3[2] * T[2];
+    double vo[3] = {v3[0] - vt * T[0], v3[1] - vt * T[1], v3[2] - vt * T[2]};
+    const double ne = sqrt(ep[0] * ep[0] + ep[1] * ep[1] + ep[2] * ep[2]);
+    const double no = sqrt(vo[0] * vo[0] + vo[1] * vo[1] + vo[2] * vo[2]);
+    double R[25] = {0};
+    for (int i = 2; i < 5; ++i)
+        R[i * 6] = 1;
+    for (int k = 0; k < 3; ++k) {
+        R[0] += e1[k] * ep[k] / ne; R[5] += e2[k] * ep[k] / ne;
+        R[1] += e1[k] * vo[k] / no; R[6] += e2[k] * vo[k] / no;
+    }
+    /* H' = R^T H R, S' = R^T S R over (phi, o, Omega) */
+    jr = js;
+    for (int a = 0; a < 5; ++a)
+        for (int b = 0; b < 5; ++b) {
+            double h = 0, sv = 0;
+            for (int i = 0; i < 5; ++i)
+                for (int j = 0; j < 5; ++j) {
+                    h += R[i * 5 + a] * js.H[i * 5 + j] * R[j * 5 + b];
+                    sv += R[i * 5 + a] * js.S[i * 5 + j] * R[j * 5 + b];
+                }
+            jr.H[a * 5 + b] = h;
+            jr.S[a * 5 + b] = sv;
+        }
+    static const int P[4] = {0, 2, 3, 4};
+    double Cn[25] = {0}, Hi[25] = {0}, C[25] = {0};
+    const double nobs = js.n;
+    int ok = ne > 0.5 && no > 0.5 && isfinite(var_o) && var_o >= 0 && nobs > 5 &&
+             sandwich(&jr, P, 4, kappa * nobs / (nobs - 4), Cn, Hi);
+    if (ok) {
+        /* phi and Omega follow the tilt o: d(phi, Omega) = -H_PP^-1 H_Po o */
+        double b[5] = {0};
+        for (int i = 0; i < 4; ++i)
+            for (int k = 0; k < 4; ++k)
+                b[P[i]] += Hi[P[i] * 5 + P[k]] * jr.H[P[k] * 5 + 1];
+        for (int i = 0; i < 4; ++i) {
+            for (int j = 0; j < 4; ++j)
+                Cn[P[i] * 5 + P[j]] += b[P[i]] * b[P[j]] * var_o;
+            Cn[P[i] * 5 + 1] = Cn[1 * 5 + P[i]] = -b[P[i]] * var_o;
+        }
+        Cn[6] = var_o;
+        for (int a = 0; a < 5; ++a)
+            for (int c = 0; c < 5; ++c) {
+                double v = 0;
+                for (int i = 0; i < 5; ++i)
+                    for (int j = 0; j < 5; ++j)
+                        v += R[a * 5 + i] * Cn[i * 5 + j] * R[c * 5 + j];
+                C[a * 5 + c] = v;
+            }
+    }
+    if (!ok || !(C[0] + C[6] <= FM_PI * FM_PI) || js.weak) {
+        memset(C, 0, sizeof C);
+        cap_t_block(C);
+        if (!(nobs > 3 && sandwich(&js, IDX_OMEGA, 3, kappa * nobs / (nobs - 3), C, NULL)))
+            C[12] = C[18] = C[24] = FM_OMEGA_UNDETERMINED;
+    }
+    finish(out, C, 1, js.sepx, js.sw - 5, kappa);
+    return FM_OK;
+}

@@ -1,0 +1,14 @@
+cam0:
+  camera_model: pinhole
+  intrinsics: [458.654, 457.296, 367.215, 248.375]
+  distortion_model: radtan
+  distortion_coeffs: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]
+  resolution: [752, 480]
+  rostopic: /cam0/image_raw
+cam1:
+  camera_model: pinhole
+  intrinsics: [457.587, 456.134, 379.999, 255.238]
+  distortion_model: radtan
+  distortion_coeffs: [-0.28368365, 0.07451284, -0.00010473, -3.55590700e-05]
+  resolution: [752, 480]
+  rostopic: /cam1/image_raw
