@@ -532,11 +532,22 @@ def op_estimate_many(src):
         checked_flows = flows        # what the results are checked against
         if layout != "nhw2" or order != "uv":
             def relayout(f):
+                # a nested list is accepted like an array, so it is re-laid out
+                # too (and stays a list); leaving it as it was made the library
+                # read its (u, v) as (v, u) and the batch differ from the single
+                # call on the original (a harness error found by fuzz_py in CI)
+                as_list = isinstance(f, list)
+                if as_list:
+                    try:
+                        f = np.asarray(f)
+                    except (ValueError, TypeError):
+                        return f   # ragged: refused anyway
                 if not isinstance(f, np.ndarray) or f.ndim != 3 or f.shape[2] != 2:
-                    return f       # refused anyway (a bad shape, a list)
+                    return f.tolist() if as_list else f   # a bad shape: refused anyway
                 if order == "vu":
                     f = f[..., ::-1]
-                return np.moveaxis(f, -1, 0) if layout == "n2hw" else f
+                f = np.moveaxis(f, -1, 0) if layout == "n2hw" else f
+                return f.tolist() if as_list else f
             flows = [relayout(f) for f in flows]
         kw = {"robust": robust, "layout": layout, "order": order}
         if one_mask and masks:
