@@ -47,6 +47,10 @@ if(FM_SANITIZE)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
+# The variants of method "auto" measured in bench/results/README.md, chosen
+# at run time by FM_AUTO_EXPERIMENT (src/auto.c); off in every normal build.
+option(FM_AUTO_EXPERIMENTS "Let FM_AUTO_EXPERIMENT select auto's measured variants" OFF)
+
 find_package(OpenCL REQUIRED)
 find_library(LAPACKE_LIBRARY NAMES lapacke REQUIRED)
 find_path(LAPACKE_INCLUDE_DIR NAMES lapacke.h PATH_SUFFIXES lapacke REQUIRED)
@@ -102,6 +106,9 @@ function(fm_configure_library tgt)
            $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>
     PRIVATE ${LAPACKE_INCLUDE_DIR} ${CMAKE_CURRENT_SOURCE_DIR}/libflowmotion/src)
   target_compile_definitions(${tgt} PRIVATE CL_TARGET_OPENCL_VERSION=120)
+  if(FM_AUTO_EXPERIMENTS)
+    target_compile_definitions(${tgt} PRIVATE FM_AUTO_EXPERIMENTS=1)
+  endif()
   target_link_libraries(${tgt} PRIVATE OpenCL::OpenCL ${LAPACKE_LIBRARY} m)
   set_target_properties(${tgt} PROPERTIES C_VISIBILITY_PRESET hidden POSITION_INDEPENDENT_CODE ON)
   if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")

@@ -164,9 +164,12 @@ typedef struct {
 /* The defaults: the final inlier set keeps the pixels of positive depth
  * only (a negative depth is impossible: such pixels move against the
  * motion, e.g. Yosemite's clouds) and Tukey's constant is chosen from the
- * residuals (adaptive_c). FM_AUTO_EXPERIMENT (a developer switch for the
- * measurements of bench/results/README.md) overrides: "fixed" (c = 4.685,
- * every pixel), "c3", "c4685", "hard", "nc", "ml2only" (no ML_ab candidate), "mseraw" (|b|^2 uncorrected). */
+ * residuals (adaptive_c). The variants measured in bench/results/README.md
+ * are reachable only in a build configured with -DFM_AUTO_EXPERIMENTS=ON (a
+ * developer's build; the library as shipped reads no environment variable
+ * that changes a result), through FM_AUTO_EXPERIMENT: "fixed" (c = 4.685,
+ * every pixel), "c3", "c4685", "hard", "nc", "ml2only" (no ML_ab candidate),
+ * "mseraw" (|b|^2 uncorrected). */
 static void auto_config(auto_cfg *c)
 {
     c->final_sel = 0;
@@ -176,6 +179,7 @@ static void auto_config(auto_cfg *c)
     c->noise_corr = 0;
     c->mse_choice = 1;
     c->mse_raw = 0;
+#ifdef FM_AUTO_EXPERIMENTS
     const char *e = getenv("FM_AUTO_EXPERIMENT");
     if (!e)
         return;
@@ -199,6 +203,7 @@ static void auto_config(auto_cfg *c)
         c->mse_choice = 0;
     if (strstr(e, "mseraw"))
         c->mse_raw = 1;
+#endif
 }
 
 /* Tukey's constant of the final fit: of c = 3 and c = 4.685 the one with the
