@@ -63,6 +63,34 @@ inline void fm_add_constraint(double *acc, double a0, double a1, double a2, doub
     acc[11] += xc * yc;
 }
 
+/* What both constraint kernels take, start and end with (one work-item per
+ * row cyi of centres; row_c the image row of its centres, r the patch
+ * radius, kp the padded row length of coef, acc the row's FM_NCON sums). */
+#define FM_CONSTRAINT_PARAMS                                                               \
+    __global const float *flow, __global const uchar *mask, int has_mask, int width,       \
+        int height, fm_cam cam, __constant float *coef, int k, int spacing, int ncx,        \
+        int ncy, int x0, int y0, float sigma_d, uint seed_lo, uint seed_hi,                 \
+        __global const float *xt, __global const float *xs, __global const float *yt,       \
+        __global const float *ys, __global double *partial, __global float4 *taus,          \
+        int write_tau
+#define FM_CONSTRAINT_PROLOGUE(row_spacing)                                                \
+    const int cyi = get_global_id(0);                                                      \
+    if (cyi >= ncy)                                                                        \
+        return;                                                                            \
+    const int r = k / 2, kp = (k + 7) & ~7;                                                \
+    const int row_c = y0 + cyi * (row_spacing);                                            \
+    double acc[FM_NCON];                                                                   \
+    for (int i = 0; i < FM_NCON; ++i)                                                      \
+        acc[i] = 0.0;                                                                      \
+    const int8 lane = (int8)(0, 1, 2, 3, 4, 5, 6, 7)
+
+inline void fm_store_constraint_sums(__global double *partial, int cyi, const double *acc)
+{
+    __global double *out = partial + (size_t)cyi * FM_NCON;
+    for (int i = 0; i < FM_NCON; ++i)
+        out[i] = acc[i];
+}
+
 /* The flow stays in pixels inside the patch sums: with the coordinate
  * tables xs = x/fy (per column) and ys = y/fx (per row) of moments.cl,
  *   tau = (sum c v / fy, -sum c u / fx, sum c (u ys - v xs)).
@@ -70,25 +98,9 @@ inline void fm_add_constraint(double *acc, double a0, double a1, double a2, doub
  *
  * Sparse grids (S > 1): one work-item per row of centres, each patch row
  * read 8 pixels at a time (lanes along the patch row). */
-__kernel void fm_constraints(__global const float *flow,
-                             __global const uchar *mask, int has_mask,
-                             int width, int height, fm_cam cam,
-                             __constant float *coef, int k, int spacing,
-                             int ncx, int ncy, int x0, int y0,
-                             float sigma_d, uint seed_lo, uint seed_hi,
-                             __global const float *xt, __global const float *xs,
-                             __global const float *yt, __global const float *ys,
-                             __global double *partial, __global float4 *taus, int write_tau)
+__kernel void fm_constraints(FM_CONSTRAINT_PARAMS)
 {
-    const int cyi = get_global_id(0);
-    if (cyi >= ncy)
-        return;
-    const int r = k / 2, kp = (k + 7) & ~7;
-    const int row_c = y0 + cyi * spacing;
-    double acc[FM_NCON];
-    for (int i = 0; i < FM_NCON; ++i)
-        acc[i] = 0.0;
-    const int8 lane = (int8)(0, 1, 2, 3, 4, 5, 6, 7);
+    FM_CONSTRAINT_PROLOGUE(spacing);
     for (int cxi = 0; cxi < ncx; ++cxi) {
         const int col_c = x0 + cxi * spacing, c0 = col_c - r;
         float8 t0 = 0.f, t1 = 0.f, t2 = 0.f;
@@ -123,33 +135,14 @@ __kernel void fm_constraints(__global const float *flow,
                           FM_HSUM8(t2), xt[col_c], yt[row_c], sigma_d, seed_lo, seed_hi,
                           (uint)(cyi * ncx + cxi), taus, write_tau);
     }
-    __global double *out = partial + (size_t)cyi * FM_NCON;
-    for (int i = 0; i < FM_NCON; ++i)
-        out[i] = acc[i];
+    fm_store_constraint_sums(partial, cyi, acc);
 }
 
 /* Dense grids (S = 1): one work-item per row of centres, eight adjacent
  * centres per step (lanes across centres), every tap a float16 load. */
-__kernel void fm_constraints_dense(__global const float *flow,
-                                   __global const uchar *mask, int has_mask,
-                                   int width, int height, fm_cam cam,
-                                   __constant float *coef, int k, int spacing,
-                                   int ncx, int ncy, int x0, int y0,
-                                   float sigma_d, uint seed_lo, uint seed_hi,
-                                   __global const float *xt, __global const float *xs,
-                                   __global const float *yt, __global const float *ys,
-                                   __global double *partial, __global float4 *taus,
-                                   int write_tau)
+__kernel void fm_constraints_dense(FM_CONSTRAINT_PARAMS)
 {
-    const int cyi = get_global_id(0);
-    if (cyi >= ncy)
-        return;
-    const int r = k / 2, kp = (k + 7) & ~7;
-    const int row_c = y0 + cyi;
-    double acc[FM_NCON];
-    for (int i = 0; i < FM_NCON; ++i)
-        acc[i] = 0.0;
-    const int8 lane = (int8)(0, 1, 2, 3, 4, 5, 6, 7);
+    FM_CONSTRAINT_PROLOGUE(1);
     for (int cxi = 0; cxi < ncx; cxi += 8) {
         const int col_c = x0 + cxi;          /* centre of lane 0 */
         const int8 live = lane < (ncx - cxi); /* lanes with a centre */
@@ -191,7 +184,5 @@ __kernel void fm_constraints_dense(__global const float *flow,
                 taus[cyi * ncx + cxi + l] = (float4)0.f;
         }
     }
-    __global double *out = partial + (size_t)cyi * FM_NCON;
-    for (int i = 0; i < FM_NCON; ++i)
-        out[i] = acc[i];
+    fm_store_constraint_sums(partial, cyi, acc);
 }

@@ -54,33 +54,17 @@ inline void fm_given_t_rows(__global const float *flow,
         float16 f;
         float8 xf, rw = (float8)1.f;
         int8 ok;
-        if (c0 + 8 <= width) {
-            f = FM_VLOAD16(frow + 2 * c0);
-            xf = vload8(0, xt + c0);
-            if (weighted)
+        /* the ragged end comes back as invalid lanes (common.cl) */
+        FM_LOAD8(frow, mrow, has_mask, xt, c0, width, 8, f, xf, ok);
+        if (weighted) {
+            if (c0 + 8 <= width) {
                 rw = vload8(0, wrow + c0);
-            ok = (as_int8(as_uint8(f.even) & 0x7fffffffu) <= (int)FM_LIMIT_BITS) &
-                 (as_int8(as_uint8(f.odd) & 0x7fffffffu) <= (int)FM_LIMIT_BITS);
-            if (has_mask)
-                ok &= (convert_int8(vload8(0, mrow + c0)) != 0);
-        } else { /* the ragged end: pad with invalid pixels */
-            float fa[16], xa[8], wa[8];
-            int oka[8];
-            for (int j = 0; j < 8; ++j) {
-                const int col = c0 + j;
-                const int in = col < width;
-                fa[2 * j] = in ? frow[2 * col] : 0.f;
-                fa[2 * j + 1] = in ? frow[2 * col + 1] : 0.f;
-                xa[j] = in ? xt[col] : 0.f;
-                wa[j] = in && weighted ? wrow[col] : 1.f;
-                oka[j] = in && fm_flow_valid(fa[2 * j], fa[2 * j + 1]) &&
-                         (!has_mask || mrow[col] != 0);
-                oka[j] = oka[j] ? -1 : 0;
+            } else {  /* lanes past the row are invalid: their weight is unused */
+                float wa[8];
+                for (int j = 0; j < 8; ++j)
+                    wa[j] = c0 + j < width ? wrow[c0 + j] : 1.f;
+                rw = vload8(0, wa);
             }
-            f = FM_VLOAD16(fa);
-            xf = vload8(0, xa);
-            rw = vload8(0, wa);
-            ok = vload8(0, oka);
         }
         /* 512-bit values through operators only (common.cl): a ? b : c is
          * select(c, b, a) lane by lane */

@@ -60,8 +60,7 @@ inline void fm_moments_row(__global const float *flow, __global const uchar *mas
         float8 sv0 = 0.f, sv1 = 0.f, sv2 = 0.f, sv3 = 0.f;
         for (int col = c0; col < c1; col += 8) {
             const float16 f = FM_VLOAD16(frow + 2 * col);
-            int8 ok = (as_int8(as_uint8(f.even) & 0x7fffffffu) <= (int)FM_LIMIT_BITS) &
-                      (as_int8(as_uint8(f.odd) & 0x7fffffffu) <= (int)FM_LIMIT_BITS);
+            int8 ok = fm_valid8(f.even, f.odd);
             if (has_mask)
                 ok &= (convert_int8(vload8(0, mrow + col)) != 0);
             /* weighted: every sum carries the pixel's weight a (robust IRLS);
@@ -142,52 +141,39 @@ inline void fm_moments_row(__global const float *flow, __global const uchar *mas
     }
 }
 
-/* Every sum: for the rotation, general-motion and subspace methods. */
-/* Dimension 1 of the range is the field of a batch: field f starts at
+/* The batch kernels: fm_moments, every sum (the rotation, general-motion and
+ * subspace methods), and fm_moments_t, the count, G and the four flow sums of
+ * the depth sign only (the translation-only methods, [BH] 3.3, 3.4). One
+ * body, written once as a macro so that each kernel is compiled with its
+ * FULL constant (the translation-only loop then carries no dead sums).
+ * Dimension 1 of the range is the field of a batch: field f starts at
  * flow + f * field_stride floats (mask + f * mask_stride bytes) and writes
  * items f * nitems ... of partial (nitems = the global size of dimension
  * 0). Each work-item reduces rows_per_item consecutive rows into one set
  * of sums, so that narrow fields drown neither in per-work-group overhead
  * (about a microsecond each in PoCL) nor in partial sums to read back. */
-__kernel void fm_moments(__global const float *flow, __global const uchar *mask, int has_mask,
-                         int width, int height, __global const float *xt,
-                         __global const float *xs, __global const float *yt,
-                         __global const float *ys, __global double *partial,
-                         long field_stride, long mask_stride, int rows_per_item)
-{
-    const size_t f = get_global_id(1), item = get_global_id(0);
-    double acc[FM_NMOM];
-    for (int k = 0; k < FM_NMOM; ++k)
-        acc[k] = 0.0;
-    for (int row = item * rows_per_item, end = min(row + rows_per_item, height); row < end;
-         ++row)
-        fm_moments_row(flow + f * field_stride, mask + f * mask_stride, has_mask, width, row,
-                       xt, xs, yt[row], ys[row], 1, xt, 0, 0, width, acc);
-    __global double *out = partial + (f * get_global_size(0) + item) * FM_NMOM;
-    for (int k = 0; k < FM_NMOM; ++k)
-        out[k] = acc[k];
-}
+#define FM_MOMENTS_KERNEL(NAME, FULL)                                                         \
+    __kernel void NAME(__global const float *flow, __global const uchar *mask, int has_mask,  \
+                       int width, int height, __global const float *xt,                       \
+                       __global const float *xs, __global const float *yt,                    \
+                       __global const float *ys, __global double *partial,                    \
+                       long field_stride, long mask_stride, int rows_per_item)                \
+    {                                                                                         \
+        const size_t f = get_global_id(1), item = get_global_id(0);                           \
+        double acc[FM_NMOM];                                                                  \
+        for (int k = 0; k < FM_NMOM; ++k)                                                     \
+            acc[k] = 0.0;                                                                     \
+        for (int row = item * rows_per_item, end = min(row + rows_per_item, height);          \
+             row < end; ++row)                                                                \
+            fm_moments_row(flow + f * field_stride, mask + f * mask_stride, has_mask, width,  \
+                           row, xt, xs, yt[row], ys[row], (FULL), xt, 0, 0, width, acc);      \
+        __global double *out = partial + (f * get_global_size(0) + item) * FM_NMOM;           \
+        for (int k = 0; k < FM_NMOM; ++k)                                                     \
+            out[k] = acc[k];                                                                  \
+    }
 
-/* count, G and the four flow sums of the depth sign: the translation-only
- * methods ([BH] 3.3, 3.4). */
-__kernel void fm_moments_t(__global const float *flow, __global const uchar *mask,
-                           int has_mask, int width, int height, __global const float *xt,
-                           __global const float *xs, __global const float *yt,
-                           __global const float *ys, __global double *partial,
-                           long field_stride, long mask_stride, int rows_per_item)
-{
-    const size_t f = get_global_id(1), item = get_global_id(0);
-    double acc[FM_NMOM];
-    for (int k = 0; k < FM_NMOM; ++k)
-        acc[k] = 0.0;
-    for (int row = item * rows_per_item, end = min(row + rows_per_item, height); row < end;
-         ++row)
-        fm_moments_row(flow + f * field_stride, mask + f * mask_stride, has_mask, width, row,
-                       xt, xs, yt[row], ys[row], 0, xt, 0, 0, width, acc);
-    __global double *out = partial + (f * get_global_size(0) + item) * FM_NMOM;
-    for (int k = 0; k < FM_NMOM; ++k)
-        out[k] = acc[k];
-}
+FM_MOMENTS_KERNEL(fm_moments, 1)
+FM_MOMENTS_KERNEL(fm_moments_t, 0)
 
 /* Robust estimation: every sum, over column tiles of tile_w columns
  * (dimension 1 of the range is the tile), each pixel weighted by wts when
