@@ -93,6 +93,7 @@ set(FM_SOURCES
   libflowmotion/src/general.c
   libflowmotion/src/subspace_optimized.c
   libflowmotion/src/robust.c
+  libflowmotion/src/select.c
   libflowmotion/src/auto.c
   libflowmotion/src/covariance.c
   libflowmotion/src/methods.c

@@ -156,6 +156,11 @@ int fm__dsyev_rows(int n, double *a, double *w);
 fm_status fm__solve3(const double a[9], const double b[3], double x[3]);
 double fm__condition(const double vals[3]);
 
+/* ---- order statistics (select.c) --------------------------------------- */
+/* the k-th smallest of a[0..n-1], n > 0, no NaN (reorders a; the value of
+ * a[k] after a full sort: radix steps, then Hoare's selection) */
+float fm__select_kth(float *a, size_t n, size_t k);
+
 /* ---- minimisers of the direction searches (sphere.c) ------------------ */
 /* pure host arithmetic, no plan, no allocation; reentrant */
 void fm__unit3(double v[3]);
@@ -345,8 +350,6 @@ fm_status fm__subspace(fm_plan *plan, fm_method method, const fm_moments *m, fm_
  * kept constraints: inliers (height*width bytes: in, the robust general
  * fit's pixel verdict; out, the pixels used) and weights (NULL or
  * height*width floats: 1 / 0 for them). Binds the field itself. */
-/* the k-th smallest of a[0..n-1], n > 0 (reorders a; Hoare's selection; robust.c) */
-float fm__select_kth(float *a, size_t n, size_t k);
 fm_status fm__subspace_robust(fm_plan *plan, fm_method method, const float *flow,
                               const uint8_t *mask, uint8_t *inliers, float *weights,
                               fm_robust loss, const double T0[3], fm_motion *out);

@@ -31,6 +31,7 @@
  * point and calls no estimator above it. */
 #include <float.h>
 #include <math.h>
+#include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -61,30 +62,6 @@ fm_status fm__residuals(fm_plan *p, const double T[3], const double w[3], int mo
 fm_status fm__weights(fm_plan *p, int loss, double cs)
 {
     return fm__pass_weights(p, p->res, loss, cs, p->wts);
-}
-
-/* k-th smallest of a[0..n-1] (Hoare's selection; reorders a) */
-float fm__select_kth(float *a, size_t n, size_t k)
-{
-    size_t lo = 0, hi = n - 1;
-    while (lo < hi) {
-        const float pivot = a[lo + (hi - lo) / 2];
-        size_t i = lo, j = hi;
-        while (i <= j) {
-            while (a[i] < pivot) ++i;
-            while (a[j] > pivot) --j;
-            if (i <= j) {
-                const float t = a[i]; a[i] = a[j]; a[j] = t;
-                ++i;
-                if (j == 0) break;
-                --j;
-            }
-        }
-        if (k <= j) hi = j;
-        else if (k >= i) lo = i;
-        else break;
-    }
-    return a[k];
 }
 
 /* The residual scale sigma (per flow component, normalised units) from the

@@ -8,6 +8,15 @@ foreach(t IN LISTS FM_C_TESTS)
   add_test(NAME c_${t} COMMAND test_${t})
 endforeach()
 
+# The order statistics of the robust fits (src/select.c, internal: compiled
+# into the test) against a full sort.
+add_executable(test_select test_select.c ${PROJECT_SOURCE_DIR}/libflowmotion/src/select.c)
+target_include_directories(test_select PRIVATE ${PROJECT_SOURCE_DIR}/libflowmotion/src
+                                               ${PROJECT_SOURCE_DIR}/libflowmotion/include)
+target_compile_definitions(test_select PRIVATE CL_TARGET_OPENCL_VERSION=120)
+target_link_libraries(test_select PRIVATE OpenCL::OpenCL m)
+add_test(NAME c_select COMMAND test_select)
+
 # Hardening (issue 7): long runs, threads, driver faults. test_soak takes
 # counts (ESTIMATES CONTEXTS ROUNDS); ctest runs a short copy, the full
 # 100000 / 1000 / 300 run is scripts/harden.sh's. The fault tests interpose

@@ -1,0 +1,86 @@
+/* select.c - order statistics of the host layer: the k-th smallest of an
+ * array of floats, for the medians of the robust fits (the residual scale
+ * 1.4826 MAD, the least median of squares over tiles and constraints).
+ * No plan, no OpenCL, no allocation; reentrant. Tested directly by
+ * tests/c/test_select.c against a full sort. */
+#include <stdint.h>
+#include <string.h>
+
+#include "internal.h"
+
+/* Hoare's selection: the k-th smallest of a[0..n-1] (reorders a). */
+static float hoare_select(float *a, size_t n, size_t k)
+{
+    size_t lo = 0, hi = n - 1;
+    while (lo < hi) {
+        const float pivot = a[lo + (hi - lo) / 2];
+        size_t i = lo, j = hi;
+        while (i <= j) {
+            while (a[i] < pivot) ++i;
+            while (a[j] > pivot) --j;
+            if (i <= j) {
+                const float t = a[i]; a[i] = a[j]; a[j] = t;
+                ++i;
+                if (j == 0) break;
+                --j;
+            }
+        }
+        if (k <= j) hi = j;
+        else if (k >= i) lo = i;
+        else break;
+    }
+    return a[k];
+}
+
+/* A float's bits as an unsigned key in the order of the values (negative
+ * values' bits reversed, the sign bit set on the others). */
+static uint32_t order_key(float x)
+{
+    uint32_t b;
+    memcpy(&b, &x, sizeof b);
+    return (b & 0x80000000u) ? ~b : b | 0x80000000u;
+}
+
+/* k-th smallest of a[0..n-1], which holds no NaN (reorders a; the value is
+ * that of a[k] after a full sort). Large arrays first go through radix
+ * steps: a histogram of 12 bits of every value's order key, the bin that
+ * holds rank k, that bin's values moved to the front; then Hoare's selection
+ * on the few left. The robust fits take a median over every pixel at each
+ * iteration (307,200 values at 640 x 480), where Hoare's selection alone was
+ * half of a robust estimate's time: its data-dependent branches mispredict
+ * about once per element, the histogram's loop does not branch. Two
+ * histograms, alternating, keep clustered values (residuals fill few bins)
+ * from serialising on one counter. */
+float fm__select_kth(float *a, size_t n, size_t k)
+{
+    enum { BITS = 12, BINS = 1 << BITS };
+    uint32_t h0[BINS], h1[BINS];
+    for (int shift = 32 - BITS; n > 4096 && shift >= 0; shift -= BITS) {
+        memset(h0, 0, sizeof h0);
+        memset(h1, 0, sizeof h1);
+        size_t i = 0;
+        for (; i + 1 < n; i += 2) {
+            ++h0[(order_key(a[i]) >> shift) & (BINS - 1)];
+            ++h1[(order_key(a[i + 1]) >> shift) & (BINS - 1)];
+        }
+        if (i < n)
+            ++h0[(order_key(a[i]) >> shift) & (BINS - 1)];
+        size_t below = 0;
+        uint32_t bin = 0;
+        for (;; ++bin) {
+            const size_t c = (size_t)h0[bin] + h1[bin];
+            if (k < below + c)
+                break;
+            below += c;
+        }
+        size_t m = 0;
+        for (i = 0; i < n; ++i) {
+            const float v = a[i];
+            a[m] = v;
+            m += ((order_key(v) >> shift) & (BINS - 1)) == bin;
+        }
+        n = m;
+        k -= below;
+    }
+    return hoare_select(a, n, k);
+}
