@@ -20,9 +20,13 @@
 #define FM_RES_FLOW 1
 #define FM_RES_DEPTH_POSITIVE 2
 #define FM_RES_INVERSE_DEPTH 4
-/* One work-item per row (work-groups of one item, as kernels/moments.cl);
- * the mode is uniform, so each loop below is branch-free (selects) and
- * vectorises. */
+/* One work-item per row (work-groups of one item, as kernels/moments.cl).
+ * Each mode's loop runs eight pixels at a time (float8; the validity test
+ * and loads of common.cl's FM_LOAD8) and the ragged end of the row one by
+ * one, with the same operations in the same order per pixel: the vector
+ * and the scalar forms give the same bits (FM_RESIDUAL8 / FM_RESIDUAL1). */
+#define FM_ROT_U(X, Y) (omega.x * (X) * (Y) - omega.y * ((X) * (X) + 1.f) + omega.z * (Y))
+#define FM_ROT_V(X, Y) (omega.x * ((Y) * (Y) + 1.f) - omega.y * (X) * (Y) - omega.z * (X))
 __kernel void fm_residuals(__global const float *flow,
                            __global const uchar *mask, int has_mask,
                            int width, int height, fm_cam cam,
@@ -41,34 +45,57 @@ __kernel void fm_residuals(__global const float *flow,
     /* rotational flow, [BH] eq. 8: u_r = a x y - b (1 + x^2) + c y,
      * v_r = a (1 + y^2) - b x y - c x */
     const float be = -T.y + y * T.z;
-    if (mode & FM_RES_FLOW) {
-        for (int col = 0; col < width; ++col) {
-            const float fu = frow[2 * col], fv = frow[2 * col + 1], x = xt[col];
-            const int ok = fm_flow_valid(fu, fv) & (!has_mask || mrow[col] != 0);
-            const float du = fu * ifx - (omega.x * x * y - omega.y * (x * x + 1.f) + omega.z * y);
-            const float dv = fv * ify - (omega.x * (y * y + 1.f) - omega.y * x * y - omega.z * x);
-            rrow[col] = ok ? sqrt(du * du + dv * dv) : nan;
+    const int wv = width & ~7;
+    const int pos = (mode & FM_RES_DEPTH_POSITIVE) != 0;
+    const float8 nan8 = (float8)nan;
+    for (int c0 = 0; c0 < wv; c0 += 8) {
+        float16 f;
+        float8 x;
+        int8 ok;
+        FM_LOAD8(frow, mrow, has_mask, xt, c0, width, 8, f, x, ok);
+        const float8 fu = f.even, fv = f.odd;
+        float8 r;
+        if (mode & FM_RES_FLOW) {
+            const float8 du = fu * ifx - FM_ROT_U(x, y);
+            const float8 dv = fv * ify - FM_ROT_V(x, y);
+            r = select(nan8, sqrt(du * du + dv * dv), ok);
+        } else if (mode & FM_RES_INVERSE_DEPTH) {
+            const float8 du = fu * ifx - FM_ROT_U(x, y);
+            const float8 dv = fv * ify - FM_ROT_V(x, y);
+            const float8 al = -T.x + x * T.z, n2 = al * al + be * be;
+            r = select(nan8, (al * du + be * dv) / n2, ok & (n2 >= 1e-12f));
+        } else {
+            const float8 u = fu * ifx, v = fv * ify;
+            const float8 du = u - FM_ROT_U(x, y);
+            const float8 dv = v - FM_ROT_V(x, y);
+            const float8 al = -T.x + x * T.z;
+            const float8 n = sqrt(al * al + be * be);
+            /* across A T: (al dv - be du) / |A T| = (T . q - (K T) . Omega) / |A T| */
+            const float8 rr = (al * dv - be * du) / n;
+            if (pos)
+                ok &= al * du + be * dv > 0.f;
+            r = select(nan8, rr, ok & (n >= 1e-6f));
         }
-    } else if (mode & FM_RES_INVERSE_DEPTH) {
-        for (int col = 0; col < width; ++col) {
-            const float fu = frow[2 * col], fv = frow[2 * col + 1], x = xt[col];
-            const int ok = fm_flow_valid(fu, fv) & (!has_mask || mrow[col] != 0);
-            const float du = fu * ifx - (omega.x * x * y - omega.y * (x * x + 1.f) + omega.z * y);
-            const float dv = fv * ify - (omega.x * (y * y + 1.f) - omega.y * x * y - omega.z * x);
+        vstore8(r, 0, rrow + c0);
+    }
+    for (int col = wv; col < width; ++col) { /* the ragged end of the row */
+        const float fu = frow[2 * col], fv = frow[2 * col + 1], x = xt[col];
+        int ok = fm_flow_valid(fu, fv) & (!has_mask || mrow[col] != 0);
+        if (mode & FM_RES_FLOW) {
+            const float du = fu * ifx - FM_ROT_U(x, y);
+            const float dv = fv * ify - FM_ROT_V(x, y);
+            rrow[col] = ok ? sqrt(du * du + dv * dv) : nan;
+        } else if (mode & FM_RES_INVERSE_DEPTH) {
+            const float du = fu * ifx - FM_ROT_U(x, y);
+            const float dv = fv * ify - FM_ROT_V(x, y);
             const float al = -T.x + x * T.z, n2 = al * al + be * be;
             rrow[col] = (ok && n2 >= 1e-12f) ? (al * du + be * dv) / n2 : nan;
-        }
-    } else {
-        const int pos = (mode & FM_RES_DEPTH_POSITIVE) != 0;
-        for (int col = 0; col < width; ++col) {
-            const float fu = frow[2 * col], fv = frow[2 * col + 1], x = xt[col];
-            int ok = fm_flow_valid(fu, fv) & (!has_mask || mrow[col] != 0);
+        } else {
             const float u = fu * ifx, v = fv * ify;
-            const float du = u - (omega.x * x * y - omega.y * (x * x + 1.f) + omega.z * y);
-            const float dv = v - (omega.x * (y * y + 1.f) - omega.y * x * y - omega.z * x);
+            const float du = u - FM_ROT_U(x, y);
+            const float dv = v - FM_ROT_V(x, y);
             const float al = -T.x + x * T.z;
             const float n = sqrt(al * al + be * be);
-            /* across A T: (al dv - be du) / |A T| = (T . q - (K T) . Omega) / |A T| */
             const float r = (al * dv - be * du) / n;
             if (pos)
                 ok &= al * du + be * dv > 0.f;
@@ -76,17 +103,32 @@ __kernel void fm_residuals(__global const float *flow,
         }
     }
 }
+#undef FM_ROT_U
+#undef FM_ROT_V
 
 /* loss: 1 Cauchy w = 1 / (1 + (r/(c s))^2); 2 Huber w = min(1, c s / |r|);
  * 3 Tukey w = (1 - (r/(c s))^2)^2 for |r| < c s, else 0; 4 (auto's inlier
- * set) w = 1 for |r| < c s, else 0. NaN -> 0. */
-__kernel void fm_weights(__global const float *res, int n, int loss, float cs,
-                         __global float *wts)
+ * set) w = 1 for |r| < c s, else 0. NaN -> 0. One work-item per
+ * FM_WEIGHTS_BLOCK values, eight at a time (the loss is uniform: selects,
+ * no branch per value); the host launches ceil(n / FM_WEIGHTS_BLOCK) items. */
+#define FM_WEIGHTS_BLOCK 1024
+inline float8 fm_weight8(float8 r, int loss, float cs)
 {
-    const int i = get_global_id(0);
-    if (i >= n)
-        return;
-    const float r = res[i];
+    const float8 t = fabs(r) / cs;
+    float8 w;
+    if (loss == 1)
+        w = 1.f / (1.f + t * t);
+    else if (loss == 2)
+        w = select(1.f / t, (float8)1.f, t <= 1.f);
+    else if (loss == 4)
+        w = select((float8)0.f, (float8)1.f, t < 1.f);
+    else
+        w = select((float8)0.f, (1.f - t * t) * (1.f - t * t), t < 1.f);
+    return select((float8)0.f, w, isequal(r, r)); /* NaN -> 0 */
+}
+
+inline float fm_weight1(float r, int loss, float cs)
+{
     float w = 0.f;
     if (r == r) { /* not NaN */
         const float t = fabs(r) / cs;
@@ -99,5 +141,18 @@ __kernel void fm_weights(__global const float *res, int n, int loss, float cs,
         else
             w = t < 1.f ? (1.f - t * t) * (1.f - t * t) : 0.f;
     }
-    wts[i] = w;
+    return w;
+}
+
+__kernel void fm_weights(__global const float *res, int n, int loss, float cs,
+                         __global float *wts)
+{
+    const int b = get_global_id(0) * FM_WEIGHTS_BLOCK;
+    if (b >= n)
+        return;
+    const int e = min(b + FM_WEIGHTS_BLOCK, n), ev = b + ((e - b) & ~7);
+    for (int i = b; i < ev; i += 8)
+        vstore8(fm_weight8(vload8(0, res + i), loss, cs), 0, wts + i);
+    for (int i = ev; i < e; ++i)
+        wts[i] = fm_weight1(res[i], loss, cs);
 }

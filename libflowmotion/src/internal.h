@@ -62,6 +62,7 @@ typedef struct {
 #define FM_NCOV 43     /* kernels/covariance.cl, fm_jacobian */
 #define FM_NLAGS 12    /* lags of fm_lagcorr */
 #define FM_NLAGROW 96  /* doubles per row of fm_lagcorr (FM_NLAGS x 2 directions x 4) */
+#define FM_WEIGHTS_BLOCK 1024 /* values per work-item of fm_weights (kernels/robust.cl) */
 /* the covariance's sums come from every n-th row of larger fields, keeping
  * at least this many pixels (plan.c) */
 #define FM_COV_PIXELS 65536
@@ -160,6 +161,9 @@ double fm__condition(const double vals[3]);
 /* the k-th smallest of a[0..n-1], n > 0, no NaN (reorders a; the value of
  * a[k] after a full sort: radix steps, then Hoare's selection) */
 float fm__select_kth(float *a, size_t n, size_t k);
+/* the median ((nvalid / 2)-th smallest) of |r| over the nvalid entries of
+ * r[0..n-1] that are not NaN, 0 when none; scratch holds n floats */
+float fm__median_abs(const float *r, size_t n, float *scratch, size_t *nvalid);
 
 /* ---- minimisers of the direction searches (sphere.c) ------------------ */
 /* pure host arithmetic, no plan, no allocation; reentrant */

@@ -261,9 +261,10 @@ fm_status fm__pass_weights(fm_plan *p, cl_mem res, int loss, double cs, cl_mem w
     cl_kernel k = p->k_weights;
     cl_int err = FM_SET_ARGS(k, 0, FM_KARG(res), FM_KARG(n), FM_KARG(l), FM_KARG(c),
                              FM_KARG(wts));
-    const size_t global = (size_t)n;
+    /* FM_WEIGHTS_BLOCK (kernels/robust.cl) values per work-item */
+    const size_t global = ((size_t)n + FM_WEIGHTS_BLOCK - 1) / FM_WEIGHTS_BLOCK, local = 1;
     if (err == CL_SUCCESS)
-        err = clEnqueueNDRangeKernel(p->queue, k, 1, NULL, &global, NULL, 0, NULL, NULL);
+        err = clEnqueueNDRangeKernel(p->queue, k, 1, NULL, &global, &local, 0, NULL, NULL);
     if (err != CL_SUCCESS)
         return fm__fail_cl(err, "running the weight pass");
     return FM_OK;

@@ -73,16 +73,11 @@ double fm__robust_scale(fm_plan *p, int mode, size_t *nvalid)
 {
     const size_t npix = (size_t)p->width * p->height;
     size_t n = 0;
-    for (size_t i = 0; i < npix; ++i) {
-        const float r = p->res_host[i];
-        if (r == r)
-            p->sample[n++] = fabsf(r);
-    }
+    const double med = fm__median_abs(p->res_host, npix, p->sample, &n);
     if (nvalid)
         *nvalid = n;
     if (n == 0)
         return 0;
-    const double med = fm__select_kth(p->sample, n, n / 2);
     const double sc = (mode & FM_RES_FLOW) ? med / 1.1774100225154747 : 1.4826 * med;
     /* On noise-free flow the residuals of the right motion are float32
      * rounding, ~1e-7 of the flow, and their median is smaller still: a scale

@@ -84,3 +84,60 @@ float fm__select_kth(float *a, size_t n, size_t k)
     }
     return hoare_select(a, n, k);
 }
+
+/* The median of |r| over the entries of r that are not NaN: the
+ * (nvalid / 2)-th smallest, as fm__select_kth of those |r| would give,
+ * without first copying them all: the first radix step reads r itself (the
+ * bits of |r| order as its values; NaN bits lie above infinity's), and only
+ * the values of the bin holding the median go to scratch (n floats). */
+float fm__median_abs(const float *r, size_t n, float *scratch, size_t *nvalid)
+{
+    enum { SHIFT = 19, BINS = 1 << (31 - SHIFT) };
+    uint32_t h0[BINS], h1[BINS];
+    memset(h0, 0, sizeof h0);
+    memset(h1, 0, sizeof h1);
+    size_t i = 0, nv = 0;
+    for (; i + 1 < n; i += 2) {
+        uint32_t a, b;
+        memcpy(&a, r + i, sizeof a);
+        memcpy(&b, r + i + 1, sizeof b);
+        a &= 0x7fffffffu;
+        b &= 0x7fffffffu;
+        /* NaN: counted in no bin (its bin index is masked to 0 and undone) */
+        const int na = a > 0x7f800000u, nb = b > 0x7f800000u;
+        h0[na ? 0 : a >> SHIFT] += !na;
+        h1[nb ? 0 : b >> SHIFT] += !nb;
+        nv += (size_t)(!na + !nb);
+    }
+    if (i < n) {
+        uint32_t a;
+        memcpy(&a, r + i, sizeof a);
+        a &= 0x7fffffffu;
+        if (a <= 0x7f800000u) {
+            ++h0[a >> SHIFT];
+            ++nv;
+        }
+    }
+    *nvalid = nv;
+    if (nv == 0)
+        return 0;
+    size_t k = nv / 2, below = 0;
+    uint32_t bin = 0;
+    for (;; ++bin) {
+        const size_t c = (size_t)h0[bin] + h1[bin];
+        if (k < below + c)
+            break;
+        below += c;
+    }
+    size_t m = 0;
+    for (i = 0; i < n; ++i) {
+        uint32_t a;
+        memcpy(&a, r + i, sizeof a);
+        a &= 0x7fffffffu;
+        float v;
+        memcpy(&v, &a, sizeof v);
+        scratch[m] = v;
+        m += a <= 0x7f800000u && (a >> SHIFT) == bin;
+    }
+    return fm__select_kth(scratch, m, k - below);
+}

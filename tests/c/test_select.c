@@ -4,7 +4,8 @@
  * every rank of small arrays, values clustered in one histogram bin (the
  * robust fits' residuals), all equal, negatives, signed zeros, infinities,
  * denormals, and arrays whose rank-k value shares its top 24 key bits with
- * many others (the second radix step). */
+ * many others (the second radix step); and fm__median_abs, the median of
+ * |r| over the entries that are not NaN, against sorting those. */
 #include <math.h>
 #include <stdint.h>
 #include <stdio.h>
@@ -12,6 +13,7 @@
 #include <string.h>
 
 float fm__select_kth(float *a, size_t n, size_t k);
+float fm__median_abs(const float *r, size_t n, float *scratch, size_t *nvalid);
 
 static int cmpf(const void *x, const void *y)
 {
@@ -56,6 +58,28 @@ static void check(const char *what, const float *a, size_t n, size_t nranks)
     free(work);
 }
 
+/* fm__median_abs(a) against the sorted |a| of its non-NaN entries */
+static void check_median_abs(const char *what, const float *a, size_t n)
+{
+    float *v = malloc((n + 1) * sizeof *v), *scratch = malloc((n + 1) * sizeof *scratch);
+    size_t nv = 0;
+    for (size_t i = 0; i < n; ++i)
+        if (a[i] == a[i])
+            v[nv++] = fabsf(a[i]);
+    qsort(v, nv, sizeof *v, cmpf);
+    size_t got_n = (size_t)-1;
+    const float got = fm__median_abs(a, n, scratch, &got_n);
+    const float want = nv ? v[nv / 2] : 0.0f;
+    ++checks;
+    if (got_n != nv || !(got == want)) {
+        ++failures;
+        fprintf(stderr, "FAIL median_abs %s: n %zu: got %.9g of %zu, want %.9g of %zu\n", what,
+                n, (double)got, got_n, (double)want, nv);
+    }
+    free(v);
+    free(scratch);
+}
+
 int main(void)
 {
     const size_t sizes[] = {1, 2, 3, 7, 100, 4095, 4096, 4097, 5000, 65536, 307200};
@@ -85,6 +109,18 @@ int main(void)
         for (size_t i = 0; i < n; ++i) /* few distinct values */
             a[i] = (float)(next() % 3) - 1.0f;
         check("three values", a, n, ranks);
+        for (size_t i = 0; i < n; ++i) { /* signed residuals, some NaN (invalid pixels) */
+            const int c = (int)(next() % 10);
+            a[i] = c == 0 ? NAN : c == 1 ? -NAN : c == 2 ? -INFINITY
+                 : (float)(1e-3 * (unif() - 0.5) * (c == 3 ? 1e6 : 1.0));
+        }
+        check_median_abs("signed, NaN", a, n);
+        for (size_t i = 0; i < n; ++i)
+            a[i] = i % 2 ? NAN : -0.0f;
+        check_median_abs("zeros and NaN", a, n);
+        for (size_t i = 0; i < n; ++i)
+            a[i] = NAN;
+        check_median_abs("all NaN", a, n);
     }
     free(a);
     printf("test_select: %d of %d selections wrong\n", failures, checks);
