@@ -26,7 +26,9 @@ void fm__unit3(double v[3])
 }
 
 /* Newton's method in tangent-plane coordinates with derivatives by central
- * differences (7 evaluations a step), step control by backtracking.
+ * differences (7 evaluations a step), step control by backtracking; it stops
+ * after a full Newton step shorter than 1e-6 rad, or when the step falls
+ * below 1e-10 rad or no longer descends.
  * The mixed derivative uses both diagonal corners (+e1 +e2 and -e1 -e2), so
  * every second derivative is second-order accurate: with the one-corner
  * formula the error of h12 is O(h f_112), which in a narrow valley (when
@@ -105,6 +107,13 @@ fm_status fm__sphere_newton(fm_sphere_fn f, void *ctx, double T[3], int max_iter
             *converged = 1;
             break;
         }
+        /* A full Newton step (Hessian positive definite) this short is the
+         * last one needed: Newton's error after it is of the order of len^2
+         * times the relative change of the Hessian over the step (1e-12 rad
+         * and less), below what another round of seven evaluations could
+         * resolve (each objective evaluation of ML_2 is a pass over the
+         * field, and this round was a fifth of a typical search). */
+        const int last = mu == 0 && len < 1e-6;
         int accepted = 0;
         for (int bt = 0; bt < 40; ++bt) {
             double P[3], E1;
@@ -126,7 +135,7 @@ fm_status fm__sphere_newton(fm_sphere_fn f, void *ctx, double T[3], int max_iter
             if (len < 1e-10)
                 break;
         }
-        if (!accepted) { /* no descent along the step: at the minimum to precision */
+        if (!accepted || last) { /* at the minimum to precision */
             *converged = 1;
             break;
         }
