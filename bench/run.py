@@ -87,6 +87,9 @@ NOISE_PX = 0.1      # flow noise std, pixels
 FOV = 60.0
 TOL_T_RAD = 1e-4    # numpy vs library: angle between the T's
 TOL_OMEGA = 1e-6    # numpy vs library: max |Omega difference|, rad/frame
+# the methods also timed without their covariance and the pixel check
+FAST_METHODS = ("bh-translation", "bh-rotation", "bh-general", "bh-ml2", "subspace-biased",
+                "subspace-whitened")
 BATCH_BYTES = 256 << 20   # at most this much flow in one batched block
 BATCH_SECONDS = 0.25      # a batched call should take about this long
 BATCH_MAX = 100
@@ -344,7 +347,13 @@ def bench_size(ctx, w, h, args, methods_s8, methods_s1, log):
            "camera": [cam.fx, cam.fy, cam.cx, cam.cy], "rows": [], "numpy": [],
            "components": {}}
     budget = args.budget
-    configs = [("8", {}, methods_s8), ("1", {"spacing": 1}, methods_s1),
+    # "8 fast": the same S = 8 plan without the covariance and the pixel
+    # check (plan options covariance=False, pixel_check=False), the
+    # kernel-bound figures of the estimate alone (issue 12's goals)
+    configs = [("8", {}, methods_s8),
+               ("8 fast", {"covariance": False, "pixel_check": False},
+                [m for m in methods_s8 if m in FAST_METHODS]),
+               ("1", {"spacing": 1}, methods_s1),
                ("1 sep", {"spacing": 1, "separable": True},
                 [m for m in methods_s1 if m == "subspace-biased"])]
     plans = {}
@@ -768,10 +777,11 @@ def goals(result):
     ktime = {k["call"]: k for k in result.get("kernel_timing", {}).get("calls", [])}
     if big is not None:
         comp = big.get("components", {})
-        for m in SINGLE_PASS:
-            row = find_row(big, m)
+        for m, S in [(m, S) for S in ("8", "8 fast") for m in SINGLE_PASS]:
+            row = find_row(big, m, S)
             if row is None:
                 continue
+            off = " (covariance, pixel check off)" if S == "8 fast" else ""
             t = row["single"]["median_ms"]
             why = ""
             if m.startswith("subspace") and "constraints_by_difference" in comp:
@@ -800,7 +810,7 @@ def goals(result):
                                + ", ".join(f"{v:.2f}" for v in k["per_kernel_ms"]) + ")")
                 if why:
                     detail += f"; {why}"
-                g.append({"goal": f"{m} S=8 1080p within 1.5x of the read kernel",
+                g.append({"goal": f"{m} S=8 1080p within 1.5x of the read kernel{off}",
                           "target": "<= 1.5", "measured": ratio, "met": ratio <= 1.5,
                           "detail": detail})
             npm = "bh-translation" if m == "bh-translation" else (
@@ -809,7 +819,8 @@ def goals(result):
             if nrow is not None:
                 target = 12 if m.startswith("bh") else 50
                 ratio = nrow["time"]["median_ms"] / t
-                g.append({"goal": f"{m} S=8 1080p vs numpy {npm}", "target": f">= {target}x",
+                g.append({"goal": f"{m} S=8 1080p vs numpy {npm}{off}",
+                          "target": f">= {target}x",
                           "measured": ratio, "met": ratio >= target,
                           "detail": f"numpy {nrow['time']['median_ms']:.1f} ms vs {t:.2f} ms"})
         sep = find_row(big, "subspace-biased", "1 sep")
@@ -845,8 +856,9 @@ def goals(result):
                                 f"{base['single']['median_ms']:.2f} ms; "
                                 f"{row.get('iterations', '?')} iterations"})
     small = by.get("320x240")
-    if small is not None:
-        row = find_row(small, "bh-translation")
+    for S in ("8", "8 fast"):
+        row = find_row(small, "bh-translation", S) if small is not None else None
+        off = " (covariance off)" if S == "8 fast" else ""
         if row is not None and "batched" in row:
             fps = 1e3 / row["batched"]["median_ms"]
             detail = (f"{row['batch_n']} fields per call, {row['batched']['median_ms'] * 1e3:.1f}"
@@ -866,7 +878,8 @@ def goals(result):
                 detail += (f"; read kernel over the same block {b['batch_ms'] * 1e3:.1f} "
                            f"us/field ({1e3 / b['batch_ms']:.0f} fields/s), one enqueue "
                            f"{b['stats']['empty_launch']['median_ms'] * 1e3:.0f} us")
-            g.append({"goal": "batched 320x240 bh-translation", "target": ">= 20000 fields/s",
+            g.append({"goal": f"batched 320x240 bh-translation{off}",
+                      "target": ">= 20000 fields/s",
                       "measured": fps, "met": fps >= 20000, "detail": detail})
     c = result.get("context", {})
     if "warm" in c:

@@ -230,6 +230,12 @@ typedef struct fm_options {
     int32_t pixel_check;    /* subspace methods: 1 (default) = compare the estimate with
                                the pixel-level ML_2 fit refined from it (fm_motion's
                                pixel_check, FM_FLAG_INCONSISTENT); 0 = skip it (faster) */
+    int32_t covariance;     /* 1 (default) = every estimate carries its covariance
+                               (fm_motion's cov, T_sigma_deg, sigma_px, kappa); 0 = skip
+                               it, for throughput: those fields are then NaN (its two
+                               passes are most of a one-pass method's time on small
+                               fields). Auto, and the subspace methods while pixel_check
+                               is 1, need it and compute it anyway. */
 } fm_options;
 
 FM_API void fm_options_init(fm_options *options);
@@ -309,7 +315,8 @@ typedef struct fm_motion {
     double tangent[6];       /* e1, e2 of the tangent plane of T: a = the coordinate axis of
                                 T's smallest |component|, e1 = unit(T x a), e2 = T x e1 */
     double T_sigma_deg;      /* sqrt(cov[0] + cov[6]) in degrees: the rms angular error of T
-                                (0 when T is not estimated) */
+                                (0 when T is not estimated; NaN, as cov, sigma_px and kappa,
+                                when fm_options.covariance is 0) */
     double sigma_px;         /* flow noise (pixels, per component) from the residuals */
     double kappa;            /* variance inflation for correlated residuals (1 = independent
                                 pixels), already included in cov */

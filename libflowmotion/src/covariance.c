@@ -303,6 +303,23 @@ fm_status fm__covariance(fm_plan *p, fm_objective obj, cl_mem weights, fm_motion
     return FM_OK;
 }
 
+void fm__covariance_skipped(fm_motion *out)
+{
+    for (int i = 0; i < 25; ++i)
+        out->cov[i] = NAN;
+    memset(out->tangent, 0, sizeof out->tangent);
+    out->T_sigma_deg = out->sigma_px = out->kappa = NAN;
+}
+
+fm_status fm__report_covariance(fm_plan *p, fm_objective obj, cl_mem weights, fm_motion *out)
+{
+    if (!p->options.covariance) {
+        fm__covariance_skipped(out);
+        return FM_OK;
+    }
+    return fm__covariance(p, obj, weights, out);
+}
+
 fm_status fm__gauss_newton_step(fm_plan *p, const double T[3], const double omega[3],
                                 cl_mem weights, double step[5], int *ok)
 {

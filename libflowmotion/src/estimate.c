@@ -282,14 +282,14 @@ fm_status fm_plan_estimate_robust(fm_plan *p, fm_method method, const float *flo
             s = fm__check_translation(p, NULL, out);
         /* the covariance of the weighted ML_ab fit, IRLS weights in H and S */
         if (s == FM_OK)
-            s = fm__covariance(p, (fm_objective)mi->cov_objective, p->wts, out);
+            s = fm__report_covariance(p, (fm_objective)mi->cov_objective, p->wts, out);
         out->n_valid = all.n_valid;
         out->iterations = fit.iterations;
     } else if (s == FM_OK && direct && model == FM_MODEL_TRANSLATION) {
         /* [BH] 3.3 on the weighted moments: the IRLS solution itself */
         s = fm__bh_translation(&fit.mw, out);
         if (s == FM_OK)
-            s = fm__covariance(p, (fm_objective)mi->cov_objective, p->wts, out);
+            s = fm__report_covariance(p, (fm_objective)mi->cov_objective, p->wts, out);
         out->n_valid = all.n_valid;
         out->iterations = fit.iterations;
         if (fit.irls_conv)
@@ -297,7 +297,7 @@ fm_status fm_plan_estimate_robust(fm_plan *p, fm_method method, const float *flo
     } else if (s == FM_OK && direct && model == FM_MODEL_ROTATION) {
         s = fm__bh_rotation(&fit.mw, out);
         if (s == FM_OK)
-            s = fm__covariance(p, (fm_objective)mi->cov_objective, p->wts, out);
+            s = fm__report_covariance(p, (fm_objective)mi->cov_objective, p->wts, out);
         out->n_valid = all.n_valid;
         out->iterations = fit.iterations;
     } else if (s == FM_OK) {
@@ -353,7 +353,7 @@ fm_status fm_plan_rotation_given(fm_plan *p, const float *flow, const uint8_t *m
     memcpy(out->omega, w, sizeof w);
     /* Omega's covariance given T (ML_2 sandwich, covariance.c) */
     if (s == FM_OK)
-        s = fm__covariance(p, FM_OBJ_ML2_OMEGA, NULL, out);
+        s = fm__report_covariance(p, FM_OBJ_ML2_OMEGA, NULL, out);
     fm__plan_unbind(p);
     if (s != FM_OK) {
         memset(out, 0, sizeof *out);

@@ -298,6 +298,11 @@ typedef enum {
  * per-pixel weights (float, height*width; NULL = every valid pixel weight 1).
  * One Jacobian pass and one correlation pass; allocates nothing. */
 fm_status fm__covariance(fm_plan *p, fm_objective obj, cl_mem weights, fm_motion *out);
+/* The covariance an estimate reports: fm__covariance, or, when the plan's
+ * option covariance is 0, cov, T_sigma_deg, sigma_px and kappa set to NaN
+ * (not computed) and no pass run. */
+fm_status fm__report_covariance(fm_plan *p, fm_objective obj, cl_mem weights, fm_motion *out);
+void fm__covariance_skipped(fm_motion *out);
 /* The raw sums of one Jacobian pass (unpacked 5 x 5 H = sum w J J^T with
  * the flow noise's own share of its T block removed, S = sum w^2 e^2 J J^T)
  * and the residual-correlation inflation kappa. */

@@ -155,7 +155,7 @@ fm_status fm__estimate_core(fm_plan *plan, const fm_method_info *mi, const fm_mo
      * method's own objective (covariance.c); the subspace methods fill
      * theirs at the constraint level (subspace.c) */
     if (s == FM_OK && mi->cov_objective != FM_COV_NONE)
-        s = fm__covariance(plan, (fm_objective)mi->cov_objective, NULL, out);
+        s = fm__report_covariance(plan, (fm_objective)mi->cov_objective, NULL, out);
     if (s != FM_OK) {
         memset(out, 0, sizeof *out);
         out->method = mi->id;

@@ -22,6 +22,7 @@ void fm_options_init(fm_options *o)
     o->seed = 0;
     o->max_iterations = 100;
     o->pixel_check = 1;
+    o->covariance = 1;
 }
 
 static fm_status check_options(const fm_options *o, int32_t width, int32_t height)
@@ -67,6 +68,9 @@ static fm_status check_options(const fm_options *o, int32_t width, int32_t heigh
     if (o->pixel_check != 0 && o->pixel_check != 1)
         return fm__fail(FM_ERR_INVALID_ARGUMENT, "option pixel_check must be 0 or 1, got %d",
                         (int)o->pixel_check);
+    if (o->covariance != 0 && o->covariance != 1)
+        return fm__fail(FM_ERR_INVALID_ARGUMENT, "option covariance must be 0 or 1, got %d",
+                        (int)o->covariance);
     return FM_OK;
 }
 

@@ -390,6 +390,13 @@ static fm_status optimized_covariance(fm_plan *p, const double vals[3], const do
  * off with the plan option pixel_check = 0. The field is bound; m its
  * moments. */
 #define FM_PIXEL_CHECK_LIMIT 18.42
+/* the subspace methods' covariance is computed when reported (option
+ * covariance) or needed by the pixel check */
+static int wants_covariance(const fm_plan *p)
+{
+    return p->options.covariance || p->options.pixel_check;
+}
+
 static fm_status pixel_fit(fm_plan *p, const fm_motion *out, fm_alternative *a);
 static fm_status pixel_weights(fm_plan *p, const double T[3], const double omega[3])
 {
@@ -564,7 +571,9 @@ fm_status fm__subspace(fm_plan *p, fm_method method, const fm_moments *m, fm_mot
         const double v2[3] = {vecs[1], vecs[4], vecs[7]};
         if ((s = fm__optimize_phi(p, m, T, v2, out)) != FM_OK)
             return s;
-        if ((s = optimized_covariance(p, vals, vecs, NULL, out)) != FM_OK)
+        if (!wants_covariance(p))
+            fm__covariance_skipped(out);
+        else if ((s = optimized_covariance(p, vals, vecs, NULL, out)) != FM_OK)
             return s;
         return pixel_check(p, m, out);
     }
@@ -572,7 +581,10 @@ fm_status fm__subspace(fm_plan *p, fm_method method, const fm_moments *m, fm_mot
     out->flags |= FM_FLAG_HAS_T;
     if ((s = fm__finish_with_rotation(p, m, out)) != FM_OK)
         return s;
-    if ((s = subspace_covariance(p, method, D, M1, sigma2, sigma_known, NULL, out)) != FM_OK)
+    if (!wants_covariance(p))
+        fm__covariance_skipped(out);
+    else if ((s = subspace_covariance(p, method, D, M1, sigma2, sigma_known, NULL, out)) !=
+             FM_OK)
         return s;
     return pixel_check(p, m, out);
 }
@@ -953,14 +965,18 @@ fm_status fm__subspace_robust(fm_plan *p, fm_method method, const float *flow,
         /* v1, v2 of the reweighted D (T = v1 now) */
         const double v2[3] = {vecs[1], vecs[4], vecs[7]};
         s = fm__optimize_phi(p, &m, T, v2, out);
-        if (s == FM_OK)
+        if (s == FM_OK && !wants_covariance(p))
+            fm__covariance_skipped(out);
+        else if (s == FM_OK)
             s = optimized_covariance(p, vals, vecs, p->con_w, out);
         out->iterations += iters;
     } else if (s == FM_OK) {
         memcpy(out->T, T, sizeof T);
         out->flags |= FM_FLAG_HAS_T;
         s = fm__finish_with_rotation(p, &m, out);
-        if (s == FM_OK)
+        if (s == FM_OK && !wants_covariance(p))
+            fm__covariance_skipped(out);
+        else if (s == FM_OK)
             s = subspace_covariance(p, method, Dw, Mw, sigma2, sigma_known, p->con_w, out);
         out->iterations = iters;
     }

@@ -27,6 +27,7 @@ typedef struct fm_options {
     uint64_t seed;
     int32_t max_iterations;
     int32_t pixel_check;
+    int32_t covariance;
     ...;
 } fm_options;
 void fm_options_init(fm_options *options);

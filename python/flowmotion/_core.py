@@ -340,6 +340,8 @@ class Motion:
     # how far to trust it (see fm_motion in flowmotion.h)
     model: str = "general"               # "none", "rotation", "translation", "general"
     cov: "np.ndarray | None" = None      # 5 x 5 over (t1, t2, Omega): t along tangent's columns
+    #   (None, with tangent None and T_sigma_deg, sigma_px, kappa NaN, from a plan made with
+    #   covariance=False)
     tangent: "np.ndarray | None" = None  # 3 x 2: e1, e2 of T's tangent plane
     T_sigma_deg: float = 0.0             # rms angular error of T (degrees)
     sigma_px: float = 0.0                # flow noise (pixels) from the residuals
@@ -464,7 +466,9 @@ class Motion:
             iterations=int(m.iterations), flags=int(m.flags),
             n_constraints=int(m.n_constraints), sigma_n=float(m.sigma_n),
             translation_evidence=float(m.translation_evidence), model=_model_name(m.model),
-            cov=_vec(m.cov, 25).reshape(5, 5), tangent=_vec(m.tangent, 6).reshape(2, 3).T,
+            # option covariance=False: not computed (NaN in fm_motion) -> None
+            cov=None if math.isnan(m.cov[0]) else _vec(m.cov, 25).reshape(5, 5),
+            tangent=None if math.isnan(m.cov[0]) else _vec(m.tangent, 6).reshape(2, 3).T,
             T_sigma_deg=float(m.T_sigma_deg), sigma_px=float(m.sigma_px),
             kappa=float(m.kappa), pixel_check=float(m.pixel_check), alternatives=tuple(alts))
 
@@ -903,6 +907,8 @@ class Plan(_ContextChild):
         "seed": (int, "subspace-dithered: seed of the dithering noise (default 0)"),
         "max_iterations": (int, "iterative methods: iteration limit (default 100)"),
         "pixel_check": (bool, "subspace: compare with the pixel-level ML_2 fit (default True)"),
+        "covariance": (bool, "every estimate's covariance (default True; False: faster, "
+                             "Motion.cov, T_sigma_deg, sigma_px and kappa NaN)"),
     }
 
     def __init__(self, context: Context, width: int, height: int, camera: Camera, **options):

@@ -174,6 +174,83 @@ int main(void)
             check_layout(&m, fm_method_name(ms[i]));
         }
     }
+    /* option covariance = 0 (throughput): the same T and Omega, bit for bit,
+     * with cov, T_sigma_deg, sigma_px and kappa NaN; single, batched and
+     * robust calls; the subspace methods skip it only without the pixel
+     * check (which needs it), auto never; 2 is refused */
+    {
+        fm_options o;
+        fm_options_init(&o);
+        CHECK(o.covariance == 1);
+        o.covariance = 2;
+        fm_plan *bad = NULL;
+        CHECK_STATUS(fm_plan_create(ctx, W, H, &cam, &o, &bad), FM_ERR_INVALID_ARGUMENT);
+        CHECK(bad == NULL);
+        o.covariance = 0;
+        fm_plan *fast[2];
+        CHECK_OK(fm_plan_create(ctx, W, H, &cam, &o, &fast[0]));
+        o.pixel_check = 0;
+        CHECK_OK(fm_plan_create(ctx, W, H, &cam, &o, &fast[1]));
+        const double Tg[3] = {0.38, -0.1, 0.92}, wg[3] = {0.002, -0.001, 0.003};
+        fm_test_flow(W, H, &cam, Tg, wg, 2, 10, flow);
+        add_noise(flow, sizeof flow / sizeof flow[0], sigma);
+        const fm_method ms[] = {FM_METHOD_BH_TRANSLATION, FM_METHOD_BH_ROTATION,
+                                FM_METHOD_BH_GENERAL, FM_METHOD_BH_ML2,
+                                FM_METHOD_SUBSPACE_WHITENED, FM_METHOD_SUBSPACE_OPTIMIZED,
+                                FM_METHOD_AUTO};
+        for (size_t i = 0; i < sizeof ms / sizeof ms[0]; ++i) {
+            const int sub = ms[i] == FM_METHOD_SUBSPACE_WHITENED ||
+                            ms[i] == FM_METHOD_SUBSPACE_OPTIMIZED;
+            for (int f = 0; f < 2; ++f) {
+                /* skipped: the Bruss-Horn methods on both fast plans, the
+                 * subspace ones without the pixel check, auto never */
+                const int skipped = ms[i] != FM_METHOD_AUTO && (!sub || f == 1);
+                for (int robust = 0; robust < 2; ++robust) {
+                    fm_motion a, b;
+                    const fm_robust loss = robust ? FM_ROBUST_TUKEY : FM_ROBUST_NONE;
+                    if (robust) {
+                        CHECK_OK(fm_plan_estimate_robust(plan, ms[i], flow, NULL, loss, &a,
+                                                         NULL));
+                        CHECK_OK(fm_plan_estimate_robust(fast[f], ms[i], flow, NULL, loss, &b,
+                                                         NULL));
+                    } else {
+                        CHECK_OK(fm_plan_estimate(plan, ms[i], flow, NULL, &a));
+                        CHECK_OK(fm_plan_estimate(fast[f], ms[i], flow, NULL, &b));
+                    }
+                    CHECK(memcmp(a.T, b.T, sizeof a.T) == 0);
+                    CHECK(memcmp(a.omega, b.omega, sizeof a.omega) == 0);
+                    CHECK(isfinite(a.T_sigma_deg) && isfinite(a.cov[0]));
+                    if (skipped) {
+                        int nan = isnan(b.T_sigma_deg) && isnan(b.sigma_px) && isnan(b.kappa);
+                        for (int k = 0; k < 25; ++k)
+                            nan &= isnan(b.cov[k]);
+                        if (!nan)
+                            fprintf(stderr, "covariance=0: %s (pixel_check %d, robust %d) "
+                                    "reports a covariance\n", fm_method_name(ms[i]), !f,
+                                    robust);
+                        CHECK(nan);
+                    } else {
+                        CHECK(b.T_sigma_deg == a.T_sigma_deg && b.cov[0] == a.cov[0]);
+                    }
+                }
+            }
+        }
+        /* batches: the same per field */
+        static float two[2 * W * H * 2];
+        memcpy(two, flow, sizeof flow);
+        memcpy(two + W * H * 2, flow, sizeof flow);
+        fm_motion bm[2], one;
+        CHECK_OK(fm_plan_estimate_batch(fast[1], FM_METHOD_BH_TRANSLATION, two, 2, 0, NULL, 0,
+                                        bm, NULL));
+        CHECK_OK(fm_plan_estimate(plan, FM_METHOD_BH_TRANSLATION, flow, NULL, &one));
+        for (int f = 0; f < 2; ++f) {
+            CHECK(memcmp(bm[f].T, one.T, sizeof one.T) == 0);
+            CHECK(isnan(bm[f].T_sigma_deg) && isnan(bm[f].cov[0]));
+        }
+        fm_plan_destroy(fast[0]);
+        fm_plan_destroy(fast[1]);
+    }
+
     fm_plan_destroy(plan);
     fm_context_destroy(ctx);
     return fm_test_finish("test_covariance");

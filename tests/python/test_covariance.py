@@ -625,3 +625,37 @@ def test_yosemite_T_sigma_tracks_the_actual_error(ctx, yosemite, case):
           f"kappa {m.kappa:.0f}, sigma_px {m.sigma_px:.4f}")
     assert m.kappa > 50  # correlated residuals seen
     assert err / 3 <= m.T_sigma_deg <= 3 * err
+
+
+def test_covariance_option_off_skips_it_and_changes_nothing_else(ctx, rng):
+    """covariance=False (throughput): T and Omega bit for bit those of the
+    default plan, cov and tangent None, T_sigma_deg / sigma_px / kappa NaN;
+    batches and robust calls too; auto, and the subspace methods while the
+    pixel check is on, keep their covariance (they need it)."""
+    from flowmotion import synth
+    sc = synth.scene(64, 48, fov=56, T=(0.38, -0.1, 0.92), omega=(0.002, -0.001, 0.003),
+                     rho=0.05, rng=rng)
+    flow = np.ascontiguousarray(sc.flow, np.float32)
+    full = ctx.plan(64, 48, sc.camera)
+    fast = ctx.plan(64, 48, sc.camera, covariance=False)
+    fast_nopc = ctx.plan(64, 48, sc.camera, covariance=False, pixel_check=False)
+    for method in ["bh-translation", "bh-rotation", "bh-general", "bh-ml2",
+                   "subspace-whitened", "subspace-optimized", "auto"]:
+        for robust in [None, "tukey"]:
+            a = full.estimate(flow, method=method, robust=robust)
+            for plan, pc in [(fast, True), (fast_nopc, False)]:
+                b = plan.estimate(flow, method=method, robust=robust)
+                assert np.array_equal(a.T, b.T) and np.array_equal(a.omega, b.omega)
+                kept = method == "auto" or (method.startswith("subspace") and pc)
+                if kept:
+                    assert np.array_equal(a.cov, b.cov) and a.T_sigma_deg == b.T_sigma_deg
+                else:
+                    assert b.cov is None and b.tangent is None, (method, robust, pc)
+                    assert math.isnan(b.T_sigma_deg) and math.isnan(b.sigma_px)
+                    assert math.isnan(b.kappa)
+                    assert a.cov is not None and math.isfinite(a.T_sigma_deg)
+    many = fast.estimate_many(np.stack([flow, flow]), method="bh-general")
+    one = full.estimate(flow, method="bh-general")
+    assert all(np.array_equal(m.T, one.T) and m.cov is None for m in many)
+    with pytest.raises(TypeError, match="covariance"):
+        ctx.plan(64, 48, sc.camera, covariance="no")
