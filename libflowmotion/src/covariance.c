@@ -90,30 +90,40 @@ double fm__kappa_from_lags(const double sums[FM_NLAGROW])
     return isfinite(k) ? k : 1.0;
 }
 
+/* The pairs (a, b) of one lag along a row segment: a = g[i], b = g[i + d],
+ * i < n, both not NaN. The sums run in the order of i, as the loop over the
+ * whole grid did (so the result does not depend on the loop's form). */
+static void lag_pairs(const float *a, const float *b, int n, double q[4])
+{
+    double c = q[0], ab = q[1], aa = q[2], bb = q[3];
+    for (int i = 0; i < n; ++i) {
+        const double x = a[i], y = b[i];
+        if (x == x && y == y) {
+            c += 1; ab += x * y; aa += x * x; bb += y * y;
+        }
+    }
+    q[0] = c; q[1] = ab; q[2] = aa; q[3] = bb;
+}
+
 void fm__lag_sums_host(const float *g, int w, int h, double sums[FM_NLAGROW])
 {
     memset(sums, 0, FM_NLAGROW * sizeof(double));
+    /* large grids (the dense S = 1 constraints: one per pixel) from every
+     * n-th row, keeping at least FM_COV_PIXELS constraints, as the pixel
+     * residuals' fm_lagcorr pass (plan.c); every row of smaller ones */
+    const int64_t np = (int64_t)w * h, cap = h / 8 > 1 ? h / 8 : 1;
+    const int step = np / FM_COV_PIXELS < 1 ? 1 : np / FM_COV_PIXELS > cap
+                         ? (int)cap : (int)(np / FM_COV_PIXELS);
     for (int L = 0; L < FM_NLAGS; ++L) {
         const int k = lag_values[L];
         double *qx = sums + (L * 2) * 4, *qy = sums + (L * 2 + 1) * 4;
-        for (int r = 0; r < h; ++r)
-            for (int c = 0; c < w; ++c) {
-                const double a = g[(size_t)r * w + c];
-                if (a != a)
-                    continue;
-                if (c + k < w) {
-                    const double b = g[(size_t)r * w + c + k];
-                    if (b == b) {
-                        qx[0] += 1; qx[1] += a * b; qx[2] += a * a; qx[3] += b * b;
-                    }
-                }
-                if (r + k < h) {
-                    const double b = g[(size_t)(r + k) * w + c];
-                    if (b == b) {
-                        qy[0] += 1; qy[1] += a * b; qy[2] += a * a; qy[3] += b * b;
-                    }
-                }
-            }
+        for (int r = 0; r < h; r += step) {
+            const float *row = g + (size_t)r * w;
+            if (k < w)
+                lag_pairs(row, row + k, w - k, qx);
+            if (r + k < h)
+                lag_pairs(row, row + (size_t)k * w, w, qy);
+        }
     }
 }
 

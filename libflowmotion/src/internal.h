@@ -344,7 +344,8 @@ void fm__tangent_basis(const double T[3], double e1[3], double e2[3]);
  * grid (1 for pixels) is irrelevant, the window is by the first lag whose
  * correlation is below 2 / sqrt(pairs). */
 double fm__kappa_from_lags(const double sums[FM_NLAGROW]);
-/* the same lag sums on the host, of a w x h grid (row-major, NaN = missing) */
+/* the same lag sums on the host, of a w x h grid (row-major, NaN = missing);
+ * grids of more than 2 FM_COV_PIXELS from every n-th row (covariance.c) */
 void fm__lag_sums_host(const float *grid, int w, int h, double sums[FM_NLAGROW]);
 
 /* subspace.c: [EB] constraint methods */
