@@ -395,7 +395,15 @@ static fm_status ml2w_fn(void *ctx, const double T[3], double *E)
 fm_status fm__ml2_refine(fm_plan *p, cl_mem wts, int solve_omega, double c2, double s2,
                          int phases, double T[3], double *E, int *evals, int *conv)
 {
-    ml2w_ctx c = {p, wts, phases ? fm__given_t_coarse_step(p) : 1, solve_omega, c2, s2};
+    return fm__ml2_refine_step(p, wts, solve_omega, c2, s2, phases, fm__given_t_coarse_step(p),
+                               T, E, evals, conv);
+}
+
+fm_status fm__ml2_refine_step(fm_plan *p, cl_mem wts, int solve_omega, double c2, double s2,
+                              int phases, int coarse_step, double T[3], double *E, int *evals,
+                              int *conv)
+{
+    ml2w_ctx c = {p, wts, phases ? coarse_step : 1, solve_omega, c2, s2};
     fm_status s;
     *conv = 0;
     const int it = p->options.max_iterations;

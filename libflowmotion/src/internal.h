@@ -395,6 +395,11 @@ fm_status fm__finish_with_rotation(fm_plan *plan, const fm_moments *m, fm_motion
  * full field; 2: on every n-th row only (a cheap approximation) */
 fm_status fm__ml2_refine(fm_plan *plan, cl_mem wts, int solve_omega, double c2, double s2,
                          int phases, double T[3], double *E, int *evals, int *conv);
+/* the same with the row step of the coarse phases given (fm__ml2_refine:
+ * fm__given_t_coarse_step) */
+fm_status fm__ml2_refine_step(fm_plan *plan, cl_mem wts, int solve_omega, double c2, double s2,
+                              int phases, int coarse_step, double T[3], double *E, int *evals,
+                              int *conv);
 /* the best ML_ab direction more than 20 degrees from +-T (1 if found) */
 int fm__general_second(const fm_moments *m, const double T[3], int max_iter, double T2[3],
                        double *E2);

@@ -465,13 +465,20 @@ static fm_status pixel_fit(fm_plan *p, const fm_motion *out, fm_alternative *a)
     memcpy(px.omega, out->omega, sizeof px.omega);
     double E = 0, n = 0, Es = 0, ws[3];
     fm_status s = FM_OK;
+    /* the coarse rows: those of the searches (given_t.c), but on tall fields
+     * only about 64 of them (1080 rows: every 16th, not every 8th): this fit
+     * only starts the Gauss-Newton step on the whole field below */
+    const int gs = fm__given_t_coarse_step(p), tall = p->height / 64;
+    const int cstep = tall > gs ? tall : gs;
     for (int round = 0; round < 3 && s == FM_OK; ++round) {
         int evals = 0, conv = 0;
         /* on every n-th row only (the coarse objective, given_t.c) */
         if ((s = pixel_weights(p, px.T, px.omega)) != FM_OK ||
-            (s = fm__ml2_refine(p, p->wts, 1, 0.0, 0.0, 2, px.T, &E, &evals, &conv)) != FM_OK)
+            (s = fm__ml2_refine_step(p, p->wts, 1, 0.0, 0.0, 2, cstep, px.T, &E, &evals,
+                                     &conv)) != FM_OK)
             break;
-        s = fm__given_t_ex(p, px.T, 1, 1, 0.0, 0.0, 1, p->wts, &E, px.omega, &n, NULL);
+        /* Omega for the next round's weights, from the same rows */
+        s = fm__given_t_ex(p, px.T, 1, 1, 0.0, 0.0, cstep, p->wts, &E, px.omega, &n, NULL);
     }
     /* then one Gauss-Newton step on the whole field (from so near the
      * minimum it lands on it to second order) */
