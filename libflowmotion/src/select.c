@@ -41,6 +41,23 @@ static uint32_t order_key(float x)
     return (b & 0x80000000u) ? ~b : b | 0x80000000u;
 }
 
+/* The bin of two summed histograms (h0 + h1) that holds rank k (which
+ * exists: k is below their total), and in *below the count of the bins
+ * before it. */
+static uint32_t rank_bin(const uint32_t *h0, const uint32_t *h1, size_t k, size_t *below)
+{
+    size_t b = 0;
+    uint32_t bin = 0;
+    for (;; ++bin) {
+        const size_t c = (size_t)h0[bin] + h1[bin];
+        if (k < b + c)
+            break;
+        b += c;
+    }
+    *below = b;
+    return bin;
+}
+
 /* k-th smallest of a[0..n-1], which holds no NaN (reorders a; the value is
  * that of a[k] after a full sort). Large arrays first go through radix
  * steps: a histogram of 12 bits of every value's order key, the bin that
@@ -65,14 +82,8 @@ float fm__select_kth(float *a, size_t n, size_t k)
         }
         if (i < n)
             ++h0[(order_key(a[i]) >> shift) & (BINS - 1)];
-        size_t below = 0;
-        uint32_t bin = 0;
-        for (;; ++bin) {
-            const size_t c = (size_t)h0[bin] + h1[bin];
-            if (k < below + c)
-                break;
-            below += c;
-        }
+        size_t below;
+        const uint32_t bin = rank_bin(h0, h1, k, &below);
         size_t m = 0;
         for (i = 0; i < n; ++i) {
             const float v = a[i];
@@ -121,14 +132,9 @@ float fm__median_abs(const float *r, size_t n, float *scratch, size_t *nvalid)
     *nvalid = nv;
     if (nv == 0)
         return 0;
-    size_t k = nv / 2, below = 0;
-    uint32_t bin = 0;
-    for (;; ++bin) {
-        const size_t c = (size_t)h0[bin] + h1[bin];
-        if (k < below + c)
-            break;
-        below += c;
-    }
+    const size_t k = nv / 2;
+    size_t below;
+    const uint32_t bin = rank_bin(h0, h1, k, &below);
     size_t m = 0;
     for (i = 0; i < n; ++i) {
         uint32_t a;
