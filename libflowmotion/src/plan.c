@@ -331,6 +331,25 @@ fail:
     return s;
 }
 
+static void robust_free_host(fm_plan *p);
+
+/* The plan's own host memory, its reference to the context and the plan
+ * itself: the last step of fm_plan_destroy, in a forked child as in the
+ * process that made the plan. */
+static void free_plan_memory(fm_plan *p)
+{
+    free(p->partial_host);
+    free(p->batch_moments);
+    free(p->tau_host);
+    free(p->con_r);
+    free(p->con_w);
+    free(p->con_sel);
+    free(p->con_keep);
+    free(p->lattice);
+    fm__context_release(p->ctx);
+    free(p);
+}
+
 void fm_plan_destroy(fm_plan *p)
 {
     if (!p)
@@ -338,23 +357,8 @@ void fm_plan_destroy(fm_plan *p)
     if (fm__forked()) {
         /* a forked child: the OpenCL objects are the parent's runtime's,
          * which cannot run here (see flowmotion.h, FORK) */
-        free(p->res_host);
-        free(p->sample);
-        free(p->inliers);
-        free(p->partial_host);
-        free(p->batch_moments);
-        free(p->tau_host);
-        free(p->con_r);
-        free(p->con_w);
-        free(p->con_sel);
-        free(p->con_keep);
-        free(p->lattice);
-        free(p->tile_tm);
-        free(p->tile_prep);
-        free(p->tile_err);
-        free(p->tile_usable);
-        fm__context_release(p->ctx);
-        free(p);
+        robust_free_host(p);
+        free_plan_memory(p);
         return;
     }
     if (p->queue)
@@ -374,16 +378,7 @@ void fm_plan_destroy(fm_plan *p)
             clReleaseKernel(ks[i]);
     if (p->queue)
         clReleaseCommandQueue(p->queue);
-    free(p->partial_host);
-    free(p->batch_moments);
-    free(p->tau_host);
-    free(p->con_r);
-    free(p->con_w);
-    free(p->con_sel);
-    free(p->con_keep);
-    free(p->lattice);
-    fm__context_release(p->ctx);
-    free(p);
+    free_plan_memory(p);
 }
 
 /* The robust buffers (residuals, weights, their host scratch) and kernels,
@@ -444,6 +439,14 @@ void fm__robust_release(fm_plan *p)
         clReleaseKernel(p->k_weights);
     if (p->k_moments_w)
         clReleaseKernel(p->k_moments_w);
+    p->res = p->wts = NULL;
+    p->k_residuals = p->k_weights = p->k_moments_w = NULL;
+    robust_free_host(p);
+}
+
+/* the host half of the robust buffers (also all a forked child can free) */
+static void robust_free_host(fm_plan *p)
+{
     free(p->res_host);
     free(p->sample);
     free(p->inliers);
@@ -451,8 +454,6 @@ void fm__robust_release(fm_plan *p)
     free(p->tile_prep);
     free(p->tile_err);
     free(p->tile_usable);
-    p->res = p->wts = NULL;
-    p->k_residuals = p->k_weights = p->k_moments_w = NULL;
     p->res_host = p->sample = NULL;
     p->inliers = NULL;
     p->tile_tm = NULL;
