@@ -182,6 +182,20 @@ static double quad3(const double M[9], const double T[3])
     return s;
 }
 
+/* Constraint j's residual for T normalised by its noise, tau_j . T /
+ * sqrt(T^T M_j T) (pixels for a flow noise of one pixel), with M_j (eq. 7,
+ * at its centre) and T^T M_j T for the callers that also need them. */
+static double con_residual(const fm_plan *p, size_t j, const double T[3], double Mj[9],
+                           double *tmj)
+{
+    const float *t = p->tau_host + 4 * j;
+    double x, y;
+    centre_of(p, j, &x, &y);
+    noise_matrix_at(p, x, y, Mj);
+    *tmj = quad3(Mj, T);
+    return (t[0] * T[0] + t[1] * T[1] + t[2] * T[2]) / sqrt(*tmj);
+}
+
 /* ---- the covariance of T at the constraint level ([EB] section 3) --------
  * The estimators solve (D~ - lambda M') T = 0 with D~ = D - c M (c = sigma^2
  * for subspace-unbiased with a known sigma, else 0) and M' = I (biased,
@@ -250,11 +264,8 @@ static fm_status subspace_covariance(fm_plan *p, fm_method method, const double 
             continue;
         }
         const double tau[3] = {t[0], t[1], t[2]};
-        const double r = tau[0] * T[0] + tau[1] * T[1] + tau[2] * T[2];
-        double x, y, Mj[9];
-        centre_of(p, j, &x, &y);
-        noise_matrix_at(p, x, y, Mj);
-        const double tmj = quad3(Mj, T), rn = r / sqrt(tmj);
+        double Mj[9], tmj;
+        const double rn = con_residual(p, j, T, Mj, &tmj);
         p->con_r[j] = (float)(sqrt(w) * rn);
         const double f = w * w * tmj;
         for (int a = 0; a < 3; ++a)
@@ -336,10 +347,8 @@ static fm_status optimized_covariance(fm_plan *p, const double vals[3], const do
                 continue;
             }
             const double tau[3] = {t[0], t[1], t[2]};
-            double x, y, Mj[9];
-            centre_of(p, j, &x, &y);
-            noise_matrix_at(p, x, y, Mj);
-            const double r = (tau[0] * T[0] + tau[1] * T[1] + tau[2] * T[2]) / sqrt(quad3(Mj, T));
+            double Mj[9], tmj;
+            const double r = con_residual(p, j, T, Mj, &tmj);
             p->con_r[j] = (float)(sqrt(w) * r);
             sw += w;
             swr2 += w * r * r;
@@ -629,6 +638,21 @@ static double loss_c(fm_robust loss)
     return loss == FM_ROBUST_CAUCHY ? 2.3849 : loss == FM_ROBUST_HUBER ? 1.345 : 4.6851;
 }
 
+/* Add constraint j (p->tau_host) with weight w to the sums c: D and the
+ * moments of the centres of eq. 7's noise matrix. */
+static void con_sums_add(const fm_plan *p, size_t j, double w, con_sums *c)
+{
+    const float *t = p->tau_host + 4 * j;
+    double x, y;
+    centre_of(p, j, &x, &y);
+    const double a[3] = {t[0], t[1], t[2]};
+    c->n += w;
+    c->D[0] += w * a[0] * a[0]; c->D[1] += w * a[1] * a[1]; c->D[2] += w * a[2] * a[2];
+    c->D[3] += w * a[0] * a[1]; c->D[4] += w * a[1] * a[2]; c->D[5] += w * a[0] * a[2];
+    c->sx += w * x; c->sy += w * y; c->sxx += w * x * x; c->syy += w * y * y;
+    c->sxy += w * x * y;
+}
+
 /* weights of the constraints for T into p->con_w; D_w, M_w (sums). keep:
  * only the constraints with keep[j] != 0 (NULL: all) get a weight. */
 static void reweight(fm_plan *p, fm_robust loss, const double T[3], const uint8_t *keep,
@@ -641,10 +665,8 @@ static void reweight(fm_plan *p, fm_robust loss, const double T[3], const uint8_
         p->con_r[j] = NAN;
         if (!(t[3] > 0) || (keep && !keep[j]))
             continue;
-        double x, y, Mj[9];
-        centre_of(p, j, &x, &y);
-        noise_matrix_at(p, x, y, Mj);
-        const double r = (t[0] * T[0] + t[1] * T[1] + t[2] * T[2]) / sqrt(quad3(Mj, T));
+        double Mj[9], tmj;
+        const double r = con_residual(p, j, T, Mj, &tmj);
         p->con_r[j] = (float)r;
         p->con_sel[m++] = (float)fabs(r);
     }
@@ -654,20 +676,12 @@ static void reweight(fm_plan *p, fm_robust loss, const double T[3], const uint8_
     const double cs = loss_c(loss) * scale;
     memset(cw, 0, sizeof *cw);
     for (size_t j = 0; j < nc; ++j) {
-        const float *t = p->tau_host + 4 * j;
         const double r = p->con_r[j];
         const double w = r == r && (!keep || keep[j]) ? loss_weight(loss, fabs(r) / cs) : 0;
         p->con_w[j] = (float)w;
         if (!(w > 0))
             continue;
-        double x, y;
-        centre_of(p, j, &x, &y);
-        const double a[3] = {t[0], t[1], t[2]};
-        cw->n += w;
-        cw->D[0] += w * a[0] * a[0]; cw->D[1] += w * a[1] * a[1]; cw->D[2] += w * a[2] * a[2];
-        cw->D[3] += w * a[0] * a[1]; cw->D[4] += w * a[1] * a[2]; cw->D[5] += w * a[0] * a[2];
-        cw->sx += w * x; cw->sy += w * y; cw->sxx += w * x * x; cw->syy += w * y * y;
-        cw->sxy += w * x * y;
+        con_sums_add(p, j, w, cw);
     }
 }
 
@@ -695,11 +709,8 @@ static double median_residual(fm_plan *p, const double T[3])
         const float *t = p->tau_host + 4 * j;
         if (!(t[3] > 0))
             continue;
-        double x, y, Mj[9];
-        centre_of(p, j, &x, &y);
-        noise_matrix_at(p, x, y, Mj);
-        p->con_sel[m++] = (float)fabs((t[0] * T[0] + t[1] * T[1] + t[2] * T[2]) /
-                                      sqrt(quad3(Mj, T)));
+        double Mj[9], tmj;
+        p->con_sel[m++] = (float)fabs(con_residual(p, j, T, Mj, &tmj));
     }
     return m ? fm__select_kth(p->con_sel, m, m / 2) : HUGE_VAL;
 }
@@ -906,17 +917,10 @@ fm_status fm__subspace_robust(fm_plan *p, fm_method method, const float *flow,
             p->con_keep[j] = p->con_w[j] > 0;
         memset(&cw, 0, sizeof cw);
         for (size_t j = 0; j < nc; ++j) {
-            const float *t = p->tau_host + 4 * j;
             p->con_w[j] = p->con_keep[j] ? 1.f : 0.f;
             if (!p->con_keep[j])
                 continue;
-            double x, y;
-            centre_of(p, j, &x, &y);
-            cw.n += 1;
-            cw.D[0] += (double)t[0] * t[0]; cw.D[1] += (double)t[1] * t[1];
-            cw.D[2] += (double)t[2] * t[2]; cw.D[3] += (double)t[0] * t[1];
-            cw.D[4] += (double)t[1] * t[2]; cw.D[5] += (double)t[0] * t[2];
-            cw.sx += x; cw.sy += y; cw.sxx += x * x; cw.syy += y * y; cw.sxy += x * y;
+            con_sums_add(p, j, 1.0, &cw);
         }
         fm__sym3_unpack(cw.D, Dw);
         noise_matrix(p, &cw, Mw);
