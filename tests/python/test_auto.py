@@ -6,6 +6,7 @@ import pytest
 import flowmotion
 from flowmotion import synth
 import reference as ref
+from test_robust import scene_with_mover
 
 
 def test_default_method_is_auto(ctx, rng):
@@ -57,19 +58,9 @@ def test_planar_lateral_motion_is_flagged_with_the_truth_listed(ctx):
 def test_robust_by_construction_and_quarter_mover(ctx, rng):
     """A quarter of the image moving on its own (2% noise): auto ignores it."""
     w, h = 160, 120
-    cam = flowmotion.Camera.from_fov(w, h, 60)
-    T = ref.unit((0.4, -0.1, 0.9))
-    omega = np.array([0.002, -0.001, 0.003])
-    depth = ref.random_depth(rng, w, h, 2, 10)
-    flow = ref.motion_field(w, h, cam, T, omega, depth)
-    other = ref.motion_field(w, h, cam, ref.unit((-0.8, 0.3, 0.5)), (-0.01, 0.01, 0.0),
-                             depth * 0.5)
-    mover = np.zeros((h, w), bool)
-    mover[: h // 2, : w // 2] = True
-    flow[mover] = other[mover]
-    flow = (flow + rng.normal(0, 0.02 * np.sqrt(np.mean(flow ** 2)), flow.shape))
+    flow, cam, T, omega, mover = scene_with_mover(rng, size=(w, h), rel_noise=0.02)
     with ctx.plan(w, h, cam) as plan:
-        m = plan.estimate(flow.astype(np.float32))
+        m = plan.estimate(flow)
         assert m.model == "general" and np.degrees(ref.angle(m.T, T)) < 1.0
         assert m.weights[mover].mean() < 0.05
         with pytest.raises(ValueError, match="robust by construction"):

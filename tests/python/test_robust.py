@@ -7,10 +7,12 @@ import flowmotion
 import reference as ref
 
 
-def scene_with_mover(rng, noise=0.1):
-    """320 x 240, 60 degree camera; camera T 27 deg off-axis and rotating;
-    the top-left quarter moves with its own (T2, Omega2) at half the depth."""
-    w, h = 320, 240
+def scene_with_mover(rng, noise=0.1, size=(320, 240), rel_noise=None):
+    """320 x 240 (or size), 60 degree camera; camera T 27 deg off-axis and
+    rotating; the top-left quarter moves with its own (T2, Omega2) at half
+    the depth. Gaussian noise of sd noise px, or rel_noise times the rms
+    flow."""
+    w, h = size
     cam = flowmotion.Camera.from_fov(w, h, 60)
     T = ref.unit((0.4, -0.1, 0.9))
     omega = np.array([0.002, -0.001, 0.003])
@@ -21,6 +23,8 @@ def scene_with_mover(rng, noise=0.1):
     mover = np.zeros((h, w), bool)
     mover[: h // 2, : w // 2] = True
     flow[mover] = other[mover]
+    if rel_noise is not None:
+        noise = rel_noise * np.sqrt(np.mean(flow ** 2))
     flow = flow + rng.normal(0, noise, flow.shape)
     return flow.astype(np.float32), cam, T, omega, mover
 
