@@ -19,8 +19,8 @@ import pytest
 
 import flowmotion
 import flowmotion.flow as fmflow
-import reference as ref
 from conftest import CAMERAS
+from test_hardening import _field, _same
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -31,16 +31,6 @@ def run_child(code, timeout=180, env=None):
     return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True,
                           text=True, timeout=timeout, cwd=HERE,
                           env=dict(os.environ, **(env or {})))
-
-
-def _field(rng, w, h, cam, T=(0.3, -0.2, 0.9), omega=(0.002, -0.001, 0.003), noise=0.01):
-    flow = ref.motion_field(w, h, cam, ref.unit(T), omega, ref.random_depth(rng, w, h))
-    return (flow + rng.normal(0, noise, flow.shape)).astype(np.float32)
-
-
-def _same(a, b):
-    return (np.array_equal(a.T, b.T) and np.array_equal(a.omega, b.omega)
-            and a.n_valid == b.n_valid and a.flags == b.flags)
 
 
 # ---- copy and pickle -----------------------------------------------------------
