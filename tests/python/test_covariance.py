@@ -48,8 +48,9 @@ def valid(flow, mask=None):
     return ok
 
 
-def residuals(flow, cam, T, omega, obj, mask=None):
-    """Per-pixel residual e(T, Omega) of objective obj (rotation: (H, W, 2))."""
+def pixel_terms(flow, cam, mask=None):
+    """x, y, the valid pixels, the normalised flow u, v (0 where invalid)
+    and the rows Bu, Bv of the rotational flow matrix B ([BH] eq. 8)."""
     h, w = flow.shape[:2]
     x, y = coords(w, h, cam)
     ok = valid(flow, mask)
@@ -57,6 +58,12 @@ def residuals(flow, cam, T, omega, obj, mask=None):
     u, v = f[..., 0] * (1.0 / cam.fx), f[..., 1] * (1.0 / cam.fy)
     Bu = np.stack([x * y, -(1 + x * x), y + 0 * x], -1)
     Bv = np.stack([1 + y * y, -x * y, -x], -1)
+    return x, y, ok, u, v, Bu, Bv
+
+
+def residuals(flow, cam, T, omega, obj, mask=None):
+    """Per-pixel residual e(T, Omega) of objective obj (rotation: (H, W, 2))."""
+    x, y, ok, u, v, Bu, Bv = pixel_terms(flow, cam, mask)
     om = np.zeros(3) if obj in ("ml2-t", "mlab-t") else np.asarray(omega, float)
     rx, ry = u - Bu @ om, v - Bv @ om
     if obj == "rotation":
@@ -72,14 +79,8 @@ def residuals(flow, cam, T, omega, obj, mask=None):
 
 def jacobian(flow, cam, T, omega, obj, mask=None):
     """Analytic de/d(t1, t2, Omega) (5 columns; rotation (H, W, 2, 5))."""
-    h, w = flow.shape[:2]
-    x, y = coords(w, h, cam)
-    ok = valid(flow, mask)
-    f = np.where(ok[..., None], flow.astype(np.float64), 0.0)
-    u, v = f[..., 0] * (1.0 / cam.fx), f[..., 1] * (1.0 / cam.fy)
-    Bu = np.stack([x * y, -(1 + x * x), y + 0 * x], -1)
-    Bv = np.stack([1 + y * y, -x * y, -x], -1)
-    J = np.zeros((h, w, 5)) if obj != "rotation" else np.zeros((h, w, 2, 5))
+    x, y, ok, u, v, Bu, Bv = pixel_terms(flow, cam, mask)
+    J = np.zeros(x.shape + (5,)) if obj != "rotation" else np.zeros(x.shape + (2, 5))
     if obj == "rotation":
         J[..., 0, 2:] = -Bu
         J[..., 1, 2:] = -Bv
