@@ -933,6 +933,11 @@ def run_case(data: bytes):
             gc.enable()
 
 
+def random_input(rng):
+    """A seeded case: 8-399 random bytes (the seeds and the pytest's cases)."""
+    return rng.integers(0, 256, int(rng.integers(8, 400)), dtype=np.uint8).tobytes()
+
+
 def main(argv=None):
     """Seeded random cases: bytes of random length from numpy's generator."""
     import argparse
@@ -963,13 +968,13 @@ def main(argv=None):
     if args.write_seeds:
         os.makedirs(args.write_seeds, exist_ok=True)
         for i in range(args.cases):
-            data = rng.integers(0, 256, int(rng.integers(8, 400)), dtype=np.uint8).tobytes()
+            data = random_input(rng)
             with open(os.path.join(args.write_seeds, f"seed-{args.seed}-{i:04d}"), "wb") as f:
                 f.write(data)
         return 0
     t0, bad = time.time(), 0
     for i in range(args.cases):
-        data = rng.integers(0, 256, int(rng.integers(8, 400)), dtype=np.uint8).tobytes()
+        data = random_input(rng)
         try:
             run_case(data)
         except Finding as exc:
