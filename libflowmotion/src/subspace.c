@@ -196,6 +196,72 @@ static double con_residual(const fm_plan *p, size_t j, const double T[3], double
     return (t[0] * T[0] + t[1] * T[1] + t[2] * T[2]) / sqrt(*tmj);
 }
 
+/* ---- the block check of a constraint covariance (issue 11) -------------
+ * The covariances below assume the constraint errors are noise with the
+ * variance of eq. 7, correlated only between neighbours (kappa_c). On
+ * estimated flow they are not: a smoothness term spreads one flow error over
+ * many patches, and a scene part that is not rigid (Yosemite's clouds)
+ * biases a whole region, so the model covariance can be 5-10 times too small
+ * (Yosemite, full frame: subspace-whitened 7-20 deg off at T_sigma 1-3 deg).
+ * The check compares it with the delete-a-block jackknife of the same
+ * estimating equation: the constraint grid is cut into (at most) 4 x 4
+ * blocks b, block b's share of the equation's left-hand side is its score
+ * s_b (the scores sum to zero at the estimate), and deleting block b moves
+ * T by A^-1 s_b to first order, so the jackknife covariance is
+ *   C_jk = g / (g - 1) A^-1 (sum_b s_b s_b^T) A^-T   (g non-empty blocks),
+ * the cluster-robust sandwich with blocks as clusters. It needs no noise
+ * model but has only g - 1 degrees of freedom, too few to replace the model
+ * covariance (C): where the model holds, tr(C^-1 C_jk) is about chi-square
+ * with 2 (g - 1) degrees of freedom over g - 1 (one over g - 1 for the
+ * scalar of subspace-optimized). Above its 0.999 quantile the model is
+ * refuted and the covariance reported is the larger of the two along every
+ * direction (C^1/2 max(I, C^-1/2 C_jk C^-1/2) C^1/2), so the false alarms
+ * (0.1%) leave the calibration of the model covariance as it was. */
+#define FM_BLOCK_SIDE 4
+#define FM_BLOCKS (FM_BLOCK_SIDE * FM_BLOCK_SIDE)
+
+static int block_of(const fm_plan *p, size_t j)
+{
+    const int bx = p->ncx < FM_BLOCK_SIDE ? p->ncx : FM_BLOCK_SIDE;
+    const int by = p->ncy < FM_BLOCK_SIDE ? p->ncy : FM_BLOCK_SIDE;
+    const int64_t ix = (int64_t)(j % (size_t)p->ncx) * bx / p->ncx;
+    const int64_t iy = (int64_t)(j / (size_t)p->ncx) * by / p->ncy;
+    return (int)(iy * FM_BLOCK_SIDE + ix);
+}
+
+/* the 0.999 quantile of chi-square with k degrees of freedom over k (Wilson
+ * and Hilferty's cube-root normal approximation, within 1% for k >= 3) */
+static double chi2_999_over_k(int k)
+{
+    const double a = 2.0 / (9.0 * k), z = 3.0902; /* Phi^-1(0.999) */
+    const double c = 1 - a + z * sqrt(a);
+    return c * c * c;
+}
+
+/* C (2 x 2, positive definite) <- C^1/2 max(I, C^-1/2 J C^-1/2) C^1/2 with
+ * the Cholesky factor for C^1/2; returns tr(C^-1 J) / 2 */
+static double cover_2x2(double C[4], const double J[4])
+{
+    const double l00 = sqrt(C[0]), l10 = C[2] / l00, l11 = sqrt(C[3] - l10 * l10);
+    /* B = L^-1 J L^-T */
+    const double a = J[0] / l00, b = (J[2] - l10 * a) / l11; /* L^-1 J's column 0 */
+    const double c = J[1] / l00, d = (J[3] - l10 * c) / l11; /* column 1 */
+    const double B00 = a / l00, B01 = (c - l10 * B00) / l11;
+    const double B11 = (d - l10 * (b / l00)) / l11;
+    const double ratio = 0.5 * (B00 + B11);
+    /* eigen-decomposition of the symmetric B, eigenvalues floored at one */
+    const double h = 0.5 * (B00 - B11), r = sqrt(h * h + B01 * B01);
+    const double m1 = fmax(ratio + r, 1.0), m2 = fmax(ratio - r, 1.0);
+    const double th = 0.5 * atan2(2 * B01, B00 - B11), cs = cos(th), sn = sin(th);
+    const double P00 = m1 * cs * cs + m2 * sn * sn, P11 = m1 * sn * sn + m2 * cs * cs;
+    const double P01 = (m1 - m2) * cs * sn;
+    /* C = L P L^T */
+    C[0] = l00 * l00 * P00;
+    C[1] = C[2] = l00 * (l10 * P00 + l11 * P01);
+    C[3] = l10 * l10 * P00 + 2 * l10 * l11 * P01 + l11 * l11 * P11;
+    return ratio;
+}
+
 /* ---- the covariance of T at the constraint level ([EB] section 3) --------
  * The estimators solve (D~ - lambda M') T = 0 with D~ = D - c M (c = sigma^2
  * for subspace-unbiased with a known sigma, else 0) and M' = I (biased,
@@ -256,6 +322,10 @@ static fm_status subspace_covariance(fm_plan *p, fm_method method, const double 
      * grid (for kappa_c) */
     const size_t nc = (size_t)p->ncx * p->ncy;
     double S[9] = {0}, n = 0, sw = 0, swr2 = 0;
+    /* the blocks' scores (D~_b - lambda M'_b) T, M'_b = 0 for M' = I */
+    double sb[FM_BLOCKS][3] = {{0}};
+    int nb[FM_BLOCKS] = {0};
+    const double lw = whitened ? lambda : 0;
     for (size_t j = 0; j < nc; ++j) {
         const float *t = p->tau_host + 4 * j;
         const double w = wc ? wc[j] : 1.0;
@@ -274,6 +344,13 @@ static fm_status subspace_covariance(fm_plan *p, fm_method method, const double 
         n += 1;
         sw += w;
         swr2 += w * rn * rn;
+        const int b = block_of(p, j);
+        const double tt = tau[0] * T[0] + tau[1] * T[1] + tau[2] * T[2];
+        for (int a = 0; a < 3; ++a) {
+            const double mt = Mj[a * 3] * T[0] + Mj[a * 3 + 1] * T[1] + Mj[a * 3 + 2] * T[2];
+            sb[b][a] += w * (tau[a] * tt - (c + lw) * mt);
+        }
+        nb[b] += 1;
     }
     /* sigma^2 (pixels^2) from the normalised residuals, two degrees of freedom
      * for T */
@@ -283,6 +360,7 @@ static fm_status subspace_covariance(fm_plan *p, fm_method method, const double 
     double lag[FM_NLAGROW];
     fm__lag_sums_host(p->con_r, p->ncx, p->ncy, lag);
     const double kappa_c = fm__kappa_from_lags(lag);
+    double kappa_r = kappa_c; /* reported: times the block check's ratio if it fires */
     /* Ctt = scale A2^-1 (Q S Q^T) A2^-1 */
     double QSQ[4];
     for (int a = 0; a < 2; ++a)
@@ -308,9 +386,38 @@ static fm_status subspace_covariance(fm_plan *p, fm_method method, const double 
                 Ctt[a * 2 + b] = scale * (tmp[a * 2] * Ai[b] + tmp[a * 2 + 1] * Ai[2 + b]);
         Ctt[1] = Ctt[2] = 0.5 * (Ctt[1] + Ctt[2]);
         Ctt_p = Ctt;
+        /* the block check: J = g / (g - 1) A2^-1 (sum Q s_b s_b^T Q^T) A2^-1 */
+        double Sb[4] = {0};
+        int g = 0;
+        for (int b = 0; b < FM_BLOCKS; ++b) {
+            if (!nb[b])
+                continue;
+            double q[2];
+            for (int a = 0; a < 2; ++a)
+                q[a] = Q[a][0] * sb[b][0] + Q[a][1] * sb[b][1] + Q[a][2] * sb[b][2];
+            Sb[0] += q[0] * q[0]; Sb[1] += q[0] * q[1]; Sb[3] += q[1] * q[1];
+            ++g;
+        }
+        Sb[2] = Sb[1];
+        if (g >= 4 && Ctt[0] > 0 && Ctt[0] * Ctt[3] > Ctt[1] * Ctt[1]) {
+            double J[4];
+            for (int a = 0; a < 2; ++a)
+                for (int b = 0; b < 2; ++b)
+                    tmp[a * 2 + b] = Ai[a * 2] * Sb[b] + Ai[a * 2 + 1] * Sb[2 + b];
+            for (int a = 0; a < 2; ++a)
+                for (int b = 0; b < 2; ++b)
+                    J[a * 2 + b] = g / (g - 1.0) * (tmp[a * 2] * Ai[b] + tmp[a * 2 + 1] * Ai[2 + b]);
+            J[1] = J[2] = 0.5 * (J[1] + J[2]);
+            double Cc[4] = {Ctt[0], Ctt[1], Ctt[2], Ctt[3]};
+            const double ratio = cover_2x2(Cc, J);
+            if (ratio > chi2_999_over_k(2 * (g - 1))) {
+                memcpy(Ctt, Cc, sizeof Cc);
+                kappa_r = kappa_c * ratio;
+            }
+        }
     }
     /* pixel level: Omega by eq. 14 for this T, its covariance, sigma_px */
-    return fm__covariance_given_t_block(p, NULL, Ctt_p, kappa_c, out);
+    return fm__covariance_given_t_block(p, NULL, Ctt_p, kappa_r, out);
 }
 
 /* subspace-optimized: T = cos(phi) v1 + sin(phi) v2 lies in the plane of
@@ -338,7 +445,8 @@ static fm_status optimized_covariance(fm_plan *p, const double vals[3], const do
         for (int i = 0; i < 3; ++i)
             g[i] = -(c * v1[i] / d1 + sn * v2[i] / d2);
         const size_t nc = (size_t)p->ncx * p->ncy;
-        double sum = 0, sw = 0, swr2 = 0;
+        double sum = 0, sw = 0, swr2 = 0, ob[FM_BLOCKS] = {0};
+        int nb[FM_BLOCKS] = {0};
         for (size_t j = 0; j < nc; ++j) {
             const float *t = p->tau_host + 4 * j;
             const double w = wc ? wc[j] : 1.0;
@@ -357,11 +465,26 @@ static fm_status optimized_covariance(fm_plan *p, const double vals[3], const do
             const double h[3] = {tv * g[0] + tg * v3[0], tv * g[1] + tg * v3[1],
                                  tv * g[2] + tg * v3[2]};
             sum += w * w * quad3(Mj, h);
+            /* block score g^T D_b v3 (the block check) */
+            const int b = block_of(p, j);
+            ob[b] += w * tg * tv;
+            nb[b] += 1;
         }
         double lag[FM_NLAGROW];
         fm__lag_sums_host(p->con_r, p->ncx, p->ncy, lag);
         if (sw > 2)
             var_o = fm__kappa_from_lags(lag) * swr2 / (sw - 2) * sum;
+        /* the block check, as subspace_covariance's: J = g / (g - 1) sum o_b^2 */
+        double so = 0;
+        int ng = 0;
+        for (int b = 0; b < FM_BLOCKS; ++b)
+            if (nb[b]) {
+                so += ob[b] * ob[b];
+                ++ng;
+            }
+        const double J = ng >= 4 ? ng / (ng - 1.0) * so : 0;
+        if (var_o > 0 && J > var_o * chi2_999_over_k(ng - 1))
+            var_o = J;
     }
     return fm__covariance_in_plane(p, v3, var_o, out);
 }
@@ -394,7 +517,9 @@ static fm_status optimized_covariance(fm_plan *p, const double vals[3], const do
  * (1,200 trials per method), no alarm for subspace-whitened / -optimized
  * (medians 0.6-1.6, largest 17.6), and for subspace-biased only where its
  * bias is real (30 deg off the axis at 5-10% noise); on Yosemite's
- * Horn-Schunck flow 127-2,927, alternatives 0.2-0.3 deg from the truth.
+ * ground (Horn-Schunck flow) 127-2,927, alternatives 0.2-0.3 deg from the
+ * truth. (On the full frame, where the block check above widens the
+ * estimate's own cone 3-10 times, it fires on 1-4 of the 13 pairs.)
  * Costs the refinement on every call (35-90 ms at 320 x 240 / 640 x 480);
  * off with the plan option pixel_check = 0. The field is bound; m its
  * moments. */

@@ -105,3 +105,72 @@ def test_the_check_can_be_turned_off_and_changes_nothing_else(ctx):
             assert on.estimate(f, method=m).pixel_check == 0
     with pytest.raises(TypeError, match="pixel_check"):
         ctx.plan(96, 96, cam, pixel_check=2)
+
+
+# -- the block check of the constraint covariance (subspace.c) ----------------
+def test_block_check_on_smoothed_flow(ctx):
+    """The blurred scene with a non-rigid band (the top third drifts sideways
+    by a fifth of the mean flow, like Yosemite's clouds): the constraint
+    errors are correlated over whole regions, which the model covariance
+    (noise of eq. 7, neighbour correlation kappa_c) misses. The block
+    jackknife refutes it and widens the cone: every subspace-biased
+    estimate, 7-16 deg off, is within 3 T_sigma of the truth, its kappa
+    shows the inflation (measured 4.6-7.0, ratio error / T_sigma 0.9-1.7;
+    without the check kappa is 1 and the cone that much narrower)."""
+    size = 96
+    cam = flowmotion.Camera.from_fov(size, size, 60.0)
+    with ctx.plan(size, size, cam) as plan:
+        for seed in range(4):
+            sc = synth.scene(size, size, cam, T=(0.1, -0.15, 1.0), omega=(0.01, -0.02, 0.005),
+                             depth="uniform:2:4", rho=0, rng=seed)
+            mean = float(np.hypot(sc.clean[..., 0], sc.clean[..., 1]).mean())
+            f = sc.clean.copy()
+            f[: size // 3, :, 0] += 0.2 * mean
+            f = np.stack([blur(f[..., k], 2.0) for k in range(2)], -1)
+            f += np.random.default_rng(seed).standard_normal(f.shape) * 0.01 * mean
+            r = plan.estimate(f.astype(np.float32), method="subspace-biased")
+            err = angle_deg(r.T, sc.T)
+            assert r.kappa > 3, (seed, r.kappa)
+            assert err <= 3 * r.T_sigma_deg, (seed, err, r.T_sigma_deg)
+
+
+def test_block_check_keeps_null_quiet(ctx):
+    """Independent noise: the check's false alarms are 0.1% by construction;
+    in 40 trials of a 64 x 64 field the reported kappa stays that of the
+    neighbour correlation (below 2) in all but at most one."""
+    size = 64
+    cam = flowmotion.Camera.from_fov(size, size, 60)
+    sc = synth.scene(size, size, cam, T=(0.3, 0.0, 1.0), omega=(-0.05, 0.0, -0.1),
+                     depth="uniform:2:4", rho=0.03, rng=2)
+    fired = 0
+    with ctx.plan(size, size, cam, pixel_check=False) as plan:
+        for f in sc.trials(20, np.random.default_rng(9)):
+            for m in ("subspace-whitened", "subspace-optimized"):
+                fired += plan.estimate(f, method=m).kappa > 2
+    assert fired <= 1, fired
+
+
+def test_block_check_yosemite_full_frame(ctx):
+    """Yosemite, all 14 pairs, default Horn-Schunck flow, full frame (the sky
+    included): subspace-biased and -whitened were 3-17 T_sigma off with no
+    flag on 7 and 12 of 13 pairs (T_sigma 0.7-3 deg); now each estimate is
+    flagged inconsistent or within 3 T_sigma of the README's T (measured:
+    biased 0.4-1.3 T_sigma, whitened 0.3-2.6 unflagged)."""
+    from conftest import YOSEMITE
+    from flowmotion import flow as fmflow
+    from flowmotion import io as fio
+    frames = sorted((YOSEMITE / "frames").glob("yos*.pgm"))
+    if len(frames) < 15:
+        pytest.skip("../shared/data/yosemite/frames is not present")
+    T = np.array([-0.0046, -0.1721, 0.9851])
+    T /= np.linalg.norm(T)
+    ims = [fio.read_gray(f) for f in frames]
+    cam = flowmotion.Camera(324.2, 324.2, 157.5, 125.5)
+    with ctx.plan(ims[0].shape[1], ims[0].shape[0], cam) as plan:
+        for i in range(len(ims) - 1):
+            flow = fmflow.horn_schunck(ims[i], ims[i + 1], context=ctx)
+            for m in ("subspace-biased", "subspace-whitened"):
+                r = plan.estimate(flow, method=m)
+                err = angle_deg(r.T, T)
+                print(i, m, f"{err:.2f} {r.T_sigma_deg:.2f} {r.kappa:.1f} {r.inconsistent}")
+                assert r.inconsistent or err <= 3 * r.T_sigma_deg, (i, m, err, r.T_sigma_deg)
