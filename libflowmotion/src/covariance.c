@@ -135,9 +135,31 @@ static void unpack5(const double *packed, double m[25])
             m[a * 5 + b] = m[b * 5 + a] = packed[k];
 }
 
+/* The Jacobian pass over every sum_step-th row; amin2 < 0: the
+ * covariance's exclusion of the pixels near the focus of expansion (see
+ * kernels/covariance.cl), else that bound. */
+static fm_status jacobian_sums_at(fm_plan *p, fm_objective obj, const double T[3],
+                                  const double omega[3], cl_mem weights, int sum_step,
+                                  double amin2_in, fm_jac_sums *js);
+
 fm_status fm__jacobian_sums(fm_plan *p, fm_objective obj, const double T[3],
                             const double omega[3], cl_mem weights, fm_jac_sums *js,
                             double *kappa)
+{
+    fm_status s = jacobian_sums_at(p, obj, T, omega, weights, p->cov_row_step, -1, js);
+    if (s != FM_OK || !kappa)
+        return s;
+    /* the residual correlations of the image just written */
+    double lags[FM_NLAGROW];
+    if ((s = fm__pass_lagcorr(p, p->cov_res, p->lag_row_step, lags)) != FM_OK)
+        return s;
+    *kappa = fm__kappa_from_lags(lags);
+    return FM_OK;
+}
+
+static fm_status jacobian_sums_at(fm_plan *p, fm_objective obj, const double T[3],
+                                  const double omega[3], cl_mem weights, int sum_step,
+                                  double amin2_in, fm_jac_sums *js)
 {
     double e1[3] = {0, 0, 0}, e2[3] = {0, 0, 0};
     const int rot = obj == FM_OBJ_ROTATION;
@@ -148,10 +170,10 @@ fm_status fm__jacobian_sums(fm_plan *p, fm_objective obj, const double T[3],
     const double t3[3] = {rot ? 0 : T[0], rot ? 0 : T[1], rot ? 0 : T[2]};
     const double w3[3] = {trans ? 0 : omega[0], trans ? 0 : omega[1], trans ? 0 : omega[2]};
     const double px2 = p->camera.fx * p->camera.fy;
-    const int sum_step = p->cov_row_step;
     /* pixels within 2 px of the focus of expansion carry no T information
      * (kernels/covariance.cl) */
-    const double amin2 = rot ? 0 : fmax(4 * T[2] * T[2] / px2, 1e-12);
+    const double amin2 = rot ? 0 : amin2_in >= 0 ? amin2_in
+                                 : fmax(4 * T[2] * T[2] / px2, 1e-12);
     double sum[FM_NCOV];
     size_t srows;
     fm_status s = fm__pass_jacobian(p, &p->field, t3, w3, e1, e2, kobj, weights, sum_step, amin2,
@@ -183,13 +205,6 @@ fm_status fm__jacobian_sums(fm_plan *p, fm_objective obj, const double T[3],
     js->H[6] -= sum[36];
     memcpy(js->N, sum + 34, sizeof js->N);
     memcpy(js->g, sum + 38, sizeof js->g);
-    if (!kappa)
-        return FM_OK;
-    /* the residual correlations of the image just written */
-    double lags[FM_NLAGROW];
-    if ((s = fm__pass_lagcorr(p, p->cov_res, p->lag_row_step, lags)) != FM_OK)
-        return s;
-    *kappa = fm__kappa_from_lags(lags);
     return FM_OK;
 }
 
@@ -330,15 +345,22 @@ fm_status fm__report_covariance(fm_plan *p, fm_objective obj, cl_mem weights, fm
     return fm__covariance(p, obj, weights, out);
 }
 
-fm_status fm__gauss_newton_step(fm_plan *p, const double T[3], const double omega[3],
-                                cl_mem weights, double step[5], int *ok)
+fm_status fm__gauss_newton_step(fm_plan *p, fm_objective obj, int exact, const double T[3],
+                                const double omega[3], cl_mem weights, double step[5],
+                                double g_t[2], double hi_tt[4], int *ok)
 {
     *ok = 0;
     fm_jac_sums js;
-    fm_status s = fm__jacobian_sums(p, FM_OBJ_ML2, T, omega, weights, &js, NULL);
+    /* exact: every row and every pixel but those at the focus of expansion
+     * itself (1e-12: |A T| 1e-6 in normalised units), the objective as
+     * given_t.c evaluates it */
+    fm_status s = exact ? jacobian_sums_at(p, obj, T, omega, weights, 1, 1e-12, &js)
+                        : jacobian_sums_at(p, obj, T, omega, weights, p->cov_row_step, -1, &js);
     if (s != FM_OK)
         return s;
-    if (!(js.n > 5))
+    const int trans = obj == FM_OBJ_ML2_TRANSLATION || obj == FM_OBJ_MLAB_TRANSLATION;
+    const int np = trans ? 2 : 5;
+    if (!(js.n > np))
         return FM_OK;
     /* the step minimises sum w (e + J d)^2: the whole H, the noise's share
      * included */
@@ -347,13 +369,22 @@ fm_status fm__gauss_newton_step(fm_plan *p, const double T[3], const double omeg
     js.H[1] += js.N[1];
     js.H[5] += js.N[1];
     js.H[6] += js.N[2];
-    if (!sandwich(&js, IDX_ALL, 5, 1.0, C, Hi))
+    if (!sandwich(&js, IDX_ALL, np, 1.0, C, Hi))
         return FM_OK;
     for (int i = 0; i < 5; ++i) {
         double v = 0;
-        for (int j = 0; j < 5; ++j)
+        for (int j = 0; j < np; ++j)
             v += Hi[i * 5 + j] * js.g[j];
-        step[i] = -v;
+        step[i] = i < np ? -v : 0;
+    }
+    if (g_t) {
+        g_t[0] = js.g[0];
+        g_t[1] = js.g[1];
+    }
+    if (hi_tt) {
+        hi_tt[0] = Hi[0];
+        hi_tt[1] = hi_tt[2] = 0.5 * (Hi[1] + Hi[5]);
+        hi_tt[3] = Hi[6];
     }
     *ok = 1;
     return FM_OK;

@@ -340,6 +340,141 @@ static fm_status ml2_fn(void *ctx, const double T[3], double *E)
     return s;
 }
 
+/* The full-field ML_2 minimisation ([BH] 3.2, eq. 17, weighted by wts:
+ * NULL for none) by Gauss-Newton with variable projection: at (T, Omega(T))
+ * one Jacobian pass (covariance.c, every row and pixel) gives the gradient
+ * sum w e J and H = sum w J J^T of the residual across A T over (t1, t2,
+ * Omega), the step moves T, and Omega is then solved for the new T by eq.
+ * 14 (the given-T pass, which also evaluates E: the step is kept if E does
+ * not rise, else halved, at most 8 times). Its fixed point is where the
+ * gradient, computed in double from the flow, vanishes: the minimum of E
+ * itself, to the precision of the sums. It replaced Newton's method with
+ * derivatives by central differences (sphere.c) on the full field, whose
+ * gradient stalls at the rounding of E (a 640 x 480 bench field: |g| 2.4e-5
+ * after 5 Newton rounds of 7 evaluations, 68 passes) and which needed 30-70
+ * passes per refinement; Gauss-Newton needs 2 per step and, from the coarse
+ * phase's minimum, 2-4 steps. Stops after a step shorter than 1e-9 rad or
+ * when no halving descends (at the minimum to the precision of E).
+ * *fallback = 1 (T unchanged) when H is singular at the start: the caller
+ * then uses Newton's method. */
+static fm_status ml2_gauss_newton(fm_plan *p, cl_mem wts, int solve_omega, int max_iter,
+                                  double T[3], double *E, int *evals, int *conv, int *fallback)
+{
+    double w[3] = {0, 0, 0}, n, Ec, e1[3], e2[3], step[5];
+    const double zero[3] = {0, 0, 0};
+    const fm_objective obj = solve_omega ? FM_OBJ_ML2 : FM_OBJ_ML2_TRANSLATION;
+    /* the secant correction R (r11, r12, r22) of the Gauss-Newton matrix and
+     * the last step's gradient and step, as 3-vectors in the tangent plane */
+    double R[3] = {0, 0, 0}, gp[3] = {0, 0, 0}, sp[3] = {0, 0, 0};
+    int have_prev = 0;
+    *conv = *fallback = 0;
+    fm_status s = fm__given_t_ex(p, T, 1, solve_omega, 0.0, 0.0, 1, wts, &Ec, w, &n, NULL);
+    ++*evals;
+    if (s == FM_ERR_DEGENERATE) {
+        *fallback = 1;
+        return FM_OK;
+    }
+    if (s != FM_OK)
+        return s;
+    for (int it = 0; it < max_iter; ++it) {
+        int ok = 0;
+        double g[2], hi[4];
+        if ((s = fm__gauss_newton_step(p, obj, 1, T, solve_omega ? w : zero, wts, step, g, hi,
+                                       &ok)) != FM_OK)
+            return s;
+        ++*evals;
+        const double dh = hi[0] * hi[3] - hi[1] * hi[1];
+        if (!ok || !(dh > 0) || !(hi[0] > 0)) {
+            *fallback = it == 0;
+            *conv = it > 0;
+            break;
+        }
+        fm__tangent_basis(T, e1, e2);
+        /* B = S + R, S = (H^-1)_TT^-1 the Gauss-Newton matrix of E after the
+         * best Omega; R learns what it lacks (the residuals' own curvature,
+         * sum w e d2e, which makes plain Gauss-Newton converge only
+         * linearly: a factor 0.2-0.25 a step on the bench fields) from the
+         * change of the gradient over the last step, by the symmetric rank-one
+         * (secant) update y = B s, y and s carried into this tangent plane */
+        const double S[3] = {hi[3] / dh, -hi[1] / dh, hi[0] / dh};
+        if (have_prev) {
+            double y[2], sv[2];
+            for (int a = 0; a < 2; ++a) {
+                const double *e = a ? e2 : e1;
+                sv[a] = sp[0] * e[0] + sp[1] * e[1] + sp[2] * e[2];
+                y[a] = g[a] - (gp[0] * e[0] + gp[1] * e[1] + gp[2] * e[2]);
+            }
+            const double r0 = y[0] - (S[0] + R[0]) * sv[0] - (S[1] + R[1]) * sv[1];
+            const double r1 = y[1] - (S[1] + R[1]) * sv[0] - (S[2] + R[2]) * sv[1];
+            const double den = r0 * sv[0] + r1 * sv[1];
+            if (fabs(den) > 1e-8 * hypot(r0, r1) * hypot(sv[0], sv[1])) {
+                R[0] += r0 * r0 / den;
+                R[1] += r0 * r1 / den;
+                R[2] += r1 * r1 / den;
+            }
+        }
+        double B[3] = {S[0] + R[0], S[1] + R[1], S[2] + R[2]};
+        double db = B[0] * B[2] - B[1] * B[1];
+        if (!(B[0] > 0) || !(db > 0)) { /* not positive definite: plain Gauss-Newton */
+            R[0] = R[1] = R[2] = 0;
+            memcpy(B, S, sizeof B);
+            db = dh > 0 ? B[0] * B[2] - B[1] * B[1] : 0;
+        }
+        step[0] = -(B[2] * g[0] - B[1] * g[1]) / db;
+        step[1] = -(-B[1] * g[0] + B[0] * g[1]) / db;
+        double len = hypot(step[0], step[1]);
+        if (!isfinite(len)) {
+            *fallback = it == 0;
+            break;
+        }
+        if (len > 0.2) {
+            step[0] *= 0.2 / len;
+            step[1] *= 0.2 / len;
+            len = 0.2;
+        }
+        if (len < 1e-10) {
+            *conv = 1;
+            break;
+        }
+        int accepted = 0;
+        for (int bt = 0; bt < 8 && !accepted; ++bt) {
+            double P[3], w1[3], E1;
+            for (int k = 0; k < 3; ++k)
+                P[k] = T[k] + step[0] * e1[k] + step[1] * e2[k];
+            fm__unit3(P);
+            s = fm__given_t_ex(p, P, 1, solve_omega, 0.0, 0.0, 1, wts, &E1, w1, &n, NULL);
+            ++*evals;
+            if (s == FM_ERR_DEGENERATE) {
+                s = FM_OK;
+                E1 = HUGE_VAL;
+            }
+            if (s != FM_OK)
+                return s;
+            if (E1 <= Ec) {
+                for (int k = 0; k < 3; ++k) {
+                    gp[k] = g[0] * e1[k] + g[1] * e2[k];
+                    sp[k] = step[0] * e1[k] + step[1] * e2[k];
+                }
+                have_prev = 1;
+                memcpy(T, P, sizeof P);
+                memcpy(w, w1, sizeof w1);
+                Ec = E1;
+                accepted = 1;
+            } else {
+                step[0] *= 0.5;
+                step[1] *= 0.5;
+                len *= 0.5;
+            }
+        }
+        if (!accepted || len < 1e-9) {
+            *conv = 1;
+            break;
+        }
+    }
+    *E = Ec;
+    return FM_OK;
+}
+
 fm_status fm__bh_ml2(fm_plan *p, const fm_moments *m, fm_motion *out)
 {
     /* [BH] 3.3: the ML_ab solution as the starting value of the ML_2
@@ -357,8 +492,11 @@ fm_status fm__bh_ml2(fm_plan *p, const fm_moments *m, fm_motion *out)
     const int it = p->options.max_iterations;
     if (c.step > 1 && (s = fm__sphere_newton(ml2_fn, &c, T, it, &E, &evals, &conv)) != FM_OK)
         return s;
+    int fallback = 0;
+    if ((s = ml2_gauss_newton(p, NULL, 1, it, T, &E, &evals, &conv, &fallback)) != FM_OK)
+        return s;
     c.step = 1;
-    if ((s = fm__sphere_newton(ml2_fn, &c, T, it, &E, &evals, &conv)) != FM_OK)
+    if (fallback && (s = fm__sphere_newton(ml2_fn, &c, T, it, &E, &evals, &conv)) != FM_OK)
         return s;
     out->iterations += evals;
     memcpy(out->T, T, sizeof T);
@@ -412,5 +550,12 @@ fm_status fm__ml2_refine_step(fm_plan *p, cl_mem wts, int solve_omega, double c2
     if (phases == 2 && c.step > 1)
         return FM_OK; /* coarse only: E is that of every n-th row */
     c.step = 1;
+    if (c2 == 0) { /* the plain objective: Gauss-Newton */
+        int fallback = 0;
+        if ((s = ml2_gauss_newton(p, wts, solve_omega, it, T, E, evals, conv, &fallback)) !=
+                FM_OK ||
+            !fallback)
+            return s;
+    }
     return fm__sphere_newton(ml2w_fn, &c, T, it, E, evals, conv);
 }

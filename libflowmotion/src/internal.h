@@ -316,12 +316,18 @@ typedef struct {
 fm_status fm__jacobian_sums(fm_plan *p, fm_objective obj, const double T[3],
                             const double omega[3], cl_mem weights, fm_jac_sums *js,
                             double *kappa);
-/* One Gauss-Newton step of the (weighted) ML_2 objective from (T, Omega) on
- * the bound field: step = -(sum w J J^T)^-1 sum w e J over (t1, t2, Omega)
- * in T's tangent basis (fm__tangent_basis). *ok = 0 (step not written) when
- * H is singular. One Jacobian pass. */
-fm_status fm__gauss_newton_step(fm_plan *p, const double T[3], const double omega[3],
-                                cl_mem weights, double step[5], int *ok);
+/* One Gauss-Newton step of the (weighted) objective obj (FM_OBJ_ML2, or
+ * FM_OBJ_ML2_TRANSLATION: T only, step[2..4] = 0) from (T, Omega) on the
+ * bound field: step = -(sum w J J^T)^-1 sum w e J over (t1, t2, Omega) in
+ * T's tangent basis (fm__tangent_basis). exact 0: the covariance's sampled
+ * rows and pixels (a start), 1: every row and pixel (a minimisation to
+ * precision). g_t (or NULL): the gradient's T part, sum w e J_t; hi_tt (or
+ * NULL): the T block of H^-1, the inverse of the Gauss-Newton matrix of E
+ * after the best Omega. *ok = 0 (nothing written) when H is singular. One
+ * Jacobian pass. */
+fm_status fm__gauss_newton_step(fm_plan *p, fm_objective obj, int exact, const double T[3],
+                                const double omega[3], cl_mem weights, double step[5],
+                                double g_t[2], double hi_tt[4], int *ok);
 /* As fm__covariance with FM_OBJ_ML2 (the Omega of [EB] eq. 14 for out->T),
  * but with the T block given (Ctt, 2 x 2 in out->tangent's basis, already
  * inflated; NULL or not finite: T undetermined): Omega's covariance is its

@@ -619,7 +619,8 @@ static fm_status pixel_fit(fm_plan *p, const fm_motion *out, fm_alternative *a)
     double step[5], e1[3], e2[3];
     int ok = 0;
     if (s == FM_OK && (s = pixel_weights(p, px.T, px.omega)) == FM_OK)
-        s = fm__gauss_newton_step(p, px.T, px.omega, p->wts, step, &ok);
+        s = fm__gauss_newton_step(p, FM_OBJ_ML2, 0, px.T, px.omega, p->wts, step, NULL, NULL,
+                                   &ok);
     if (s == FM_OK && ok && fabs(step[0]) + fabs(step[1]) < 0.1) {
         fm__tangent_basis(px.T, e1, e2);
         double nn = 0;

@@ -660,3 +660,32 @@ def test_covariance_option_off_skips_it_and_changes_nothing_else(ctx, rng):
     assert all(np.array_equal(m.T, one.T) and m.cov is None for m in many)
     with pytest.raises(TypeError, match="covariance"):
         ctx.plan(64, 48, sc.camera, covariance="no")
+
+
+# ---- the ML_2 minimum to precision (general.c's Gauss-Newton) ------------------
+def test_ml2_estimate_is_the_objective_minimum(ctx):
+    """bh-ml2 at 640 x 480 (the bench's scene, 0.1 px noise): at the returned
+    (T, Omega) the float64 reference gradient of the ML_2 objective ([BH]
+    eq. 17, every pixel) vanishes, i.e. the Gauss-Newton step it implies is
+    below 1e-8 rad. Newton with derivatives by central differences stalled
+    at the rounding of E there (measured 3.6e-8 rad from the minimum); the
+    Gauss-Newton iteration's gradient is the pass's own, in double
+    (measured 1.9e-12 rad)."""
+    w, h = 640, 480
+    cam = flowmotion.Camera(554.2562584220408, 554.2562584220408, 320.0, 240.0)
+    rng = np.random.default_rng(5)
+    flow = noisy_scene(rng, w, h, cam, (0.449, -0.2494, 0.858), (0.002, -0.001, 0.003),
+                       noise=0.1)
+    with ctx.plan(w, h, cam) as plan:
+        m = plan.estimate(flow, method="bh-ml2")
+    assert m.converged
+    x, y, ok, u, v, Bu, Bv = pixel_terms(flow, cam)
+    T = np.asarray(m.T, float)
+    ax, ay = -T[0] + x * T[2], -T[1] + y * T[2]
+    ok &= ax * ax + ay * ay > 1e-12
+    J = jacobian(flow, cam, T, m.omega, "ml2")[ok]
+    rx, ry = u - Bu @ np.asarray(m.omega), v - Bv @ np.asarray(m.omega)
+    e = ((ax * ry - ay * rx) / np.hypot(ax, ay))[ok]
+    step = np.linalg.solve(J.T @ J, J.T @ e)
+    print("Gauss-Newton step from the estimate:", np.hypot(step[0], step[1]), "rad")
+    assert np.hypot(step[0], step[1]) < 1e-8
