@@ -48,7 +48,10 @@
  * time (double4: no 512-bit values cross a call on AVX2, see common.cl).
  * Large fields: the sums come from every sum_step-th row only (the host
  * scales them by the sampling; row sums_row / sum_step of partial), while
- * every row writes its residuals (the correlations need whole columns). */
+ * every row writes its residuals (the correlations need whole columns).
+ * gn = 1 (a Gauss-Newton step, general.c / subspace.c): only the sums the
+ * step needs (H, N, the gradient; S left zero), no residual image, and the
+ * rows outside the sampled ones do nothing. */
 #define FM_NCOV 43
 
 /* A row outside the sampled ones: its residuals only, in float (they feed
@@ -105,16 +108,19 @@ inline void fm_residual_row(__global const float *frow, __global const uchar *mr
     }
 }
 
-__kernel void fm_jacobian(__global const float *flow, __global const uchar *mask, int has_mask,
-                          int width, int height, fm_cam cam, double4 T, double4 om,
-                          double4 e1, double4 e2, int obj, __global const float *wts,
-                          int has_wts, __global const float *xt, double px2, int sum_step,
-                          double amin2, __global float *res, __global double *partial)
+inline void fm_jacobian_row(__global const float *flow, __global const uchar *mask, int has_mask,
+                            int width, int height, fm_cam cam, double4 T, double4 om,
+                            double4 e1, double4 e2, int obj, __global const float *wts,
+                            int has_wts, __global const float *xt, double px2, int sum_step,
+                            double amin2, const int gn, __global float *res,
+                            __global double *partial)
 {
     const int row = get_global_id(0);
     if (row >= height)
         return;
     const int sums = row % sum_step == 0;
+    if (gn && !sums)
+        return; /* a Gauss-Newton step: no residual image */
     const double y = fm_norm_y(row, cam);
     const double ifx = cam.inv_fx, ify = cam.inv_fy, px = sqrt(px2);
     const int ml2 = obj == 0 || obj == 1, rot = obj == 4, trans = obj == 1 || obj == 3;
@@ -265,7 +271,9 @@ __kernel void fm_jacobian(__global const float *flow, __global const uchar *mask
             const double4 we2 = wu * wu * e2sum;
             const double4 j00 = J[0] * J[0], j01 = J[0] * J[1], j11 = J[1] * J[1];
             acc[4] += wu * j00; acc[5] += wu * j01; acc[9] += wu * j11;
-            acc[19] += we2 * j00; acc[20] += we2 * j01; acc[24] += we2 * j11;
+            if (!gn) {
+                acc[19] += we2 * j00; acc[20] += we2 * j01; acc[24] += we2 * j11;
+            }
             acc[34] += wu * n11;
             acc[35] += wu * n12;
             acc[36] += wu * n22;
@@ -281,7 +289,8 @@ __kernel void fm_jacobian(__global const float *flow, __global const uchar *mask
                 for (int b = a; b < 5; ++b, ++k) {
                     const double4 jj = J[a] * J[b];
                     acc[4 + k] += wu * jj;
-                    acc[19 + k] += we2 * jj;
+                    if (!gn)
+                        acc[19 + k] += we2 * jj;
                 }
             acc[34] += wu * n11;
             acc[35] += wu * n12;
@@ -295,7 +304,8 @@ __kernel void fm_jacobian(__global const float *flow, __global const uchar *mask
         const float4 rf = convert_float4(use ? sqrt(wu) * rk : (double4)0.0);
         const float4 nanf = as_float4((uint4)0x7fc00000u);
         const float4 out = convert_int4(use) != 0 ? rf : nanf;
-        if (c0 + 4 <= width) {
+        if (gn) {
+        } else if (c0 + 4 <= width) {
             vstore4(out, 0, rrow + c0);
         } else {
             float oa[4];
@@ -310,6 +320,21 @@ __kernel void fm_jacobian(__global const float *flow, __global const uchar *mask
     for (int i = 0; i < FM_NCOV; ++i)
         o[i] = (acc[i].s0 + acc[i].s1) + (acc[i].s2 + acc[i].s3);
 }
+
+/* the covariance's pass and the Gauss-Newton step's (gn, a constant: the
+ * compiler drops what the step does not need) from one body */
+#define FM_JACOBIAN_KERNEL(name, gn)                                                           \
+    __kernel void name(__global const float *flow, __global const uchar *mask, int has_mask,   \
+                       int width, int height, fm_cam cam, double4 T, double4 om, double4 e1,   \
+                       double4 e2, int obj, __global const float *wts, int has_wts,            \
+                       __global const float *xt, double px2, int sum_step, double amin2,       \
+                       __global float *res, __global double *partial)                          \
+    {                                                                                          \
+        fm_jacobian_row(flow, mask, has_mask, width, height, cam, T, om, e1, e2, obj, wts,     \
+                        has_wts, xt, px2, sum_step, amin2, gn, res, partial);                  \
+    }
+FM_JACOBIAN_KERNEL(fm_jacobian, 0)
+FM_JACOBIAN_KERNEL(fm_gn_sums, 1)
 
 /* fm_lagcorr: the correlation of the residual image res (NaN = unused) at
  * lags k in {1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64} pixels along the rows

@@ -140,13 +140,13 @@ static void unpack5(const double *packed, double m[25])
  * kernels/covariance.cl), else that bound. */
 static fm_status jacobian_sums_at(fm_plan *p, fm_objective obj, const double T[3],
                                   const double omega[3], cl_mem weights, int sum_step,
-                                  double amin2_in, fm_jac_sums *js);
+                                  double amin2_in, int gn, fm_jac_sums *js);
 
 fm_status fm__jacobian_sums(fm_plan *p, fm_objective obj, const double T[3],
                             const double omega[3], cl_mem weights, fm_jac_sums *js,
                             double *kappa)
 {
-    fm_status s = jacobian_sums_at(p, obj, T, omega, weights, p->cov_row_step, -1, js);
+    fm_status s = jacobian_sums_at(p, obj, T, omega, weights, p->cov_row_step, -1, 0, js);
     if (s != FM_OK || !kappa)
         return s;
     /* the residual correlations of the image just written */
@@ -159,7 +159,7 @@ fm_status fm__jacobian_sums(fm_plan *p, fm_objective obj, const double T[3],
 
 static fm_status jacobian_sums_at(fm_plan *p, fm_objective obj, const double T[3],
                                   const double omega[3], cl_mem weights, int sum_step,
-                                  double amin2_in, fm_jac_sums *js)
+                                  double amin2_in, int gn, fm_jac_sums *js)
 {
     double e1[3] = {0, 0, 0}, e2[3] = {0, 0, 0};
     const int rot = obj == FM_OBJ_ROTATION;
@@ -177,7 +177,7 @@ static fm_status jacobian_sums_at(fm_plan *p, fm_objective obj, const double T[3
     double sum[FM_NCOV];
     size_t srows;
     fm_status s = fm__pass_jacobian(p, &p->field, t3, w3, e1, e2, kobj, weights, sum_step, amin2,
-                                    p->cov_res, sum, &srows);
+                                    gn, p->cov_res, sum, &srows);
     if (s != FM_OK)
         return s;
     const size_t rows = (size_t)p->height;
@@ -345,17 +345,18 @@ fm_status fm__report_covariance(fm_plan *p, fm_objective obj, cl_mem weights, fm
     return fm__covariance(p, obj, weights, out);
 }
 
-fm_status fm__gauss_newton_step(fm_plan *p, fm_objective obj, int exact, const double T[3],
+fm_status fm__gauss_newton_step(fm_plan *p, fm_objective obj, int row_step, const double T[3],
                                 const double omega[3], cl_mem weights, double step[5],
                                 double g_t[2], double hi_tt[4], int *ok)
 {
     *ok = 0;
     fm_jac_sums js;
-    /* exact: every row and every pixel but those at the focus of expansion
-     * itself (1e-12: |A T| 1e-6 in normalised units), the objective as
-     * given_t.c evaluates it */
-    fm_status s = exact ? jacobian_sums_at(p, obj, T, omega, weights, 1, 1e-12, &js)
-                        : jacobian_sums_at(p, obj, T, omega, weights, p->cov_row_step, -1, &js);
+    /* row_step >= 1: those rows and every pixel but those at the focus of
+     * expansion itself (1e-12: |A T| 1e-6 in normalised units), the
+     * objective as given_t.c evaluates it on the same rows */
+    fm_status s = row_step >= 1
+                      ? jacobian_sums_at(p, obj, T, omega, weights, row_step, 1e-12, 1, &js)
+                      : jacobian_sums_at(p, obj, T, omega, weights, p->cov_row_step, -1, 1, &js);
     if (s != FM_OK)
         return s;
     const int trans = obj == FM_OBJ_ML2_TRANSLATION || obj == FM_OBJ_MLAB_TRANSLATION;

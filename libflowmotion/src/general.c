@@ -357,9 +357,13 @@ static fm_status ml2_fn(void *ctx, const double T[3], double *E)
  * when no halving descends (at the minimum to the precision of E).
  * *fallback = 1 (T unchanged) when H is singular at the start: the caller
  * then uses Newton's method. */
-static fm_status ml2_gauss_newton(fm_plan *p, cl_mem wts, int solve_omega, int max_iter,
-                                  double T[3], double *E, int *evals, int *conv, int *fallback)
+static fm_status ml2_gauss_newton(fm_plan *p, cl_mem wts, int solve_omega, int row_step,
+                                  int max_iter, double T[3], double *E, int *evals, int *conv,
+                                  int *fallback)
 {
+    /* the coarse phase (every n-th row) only starts the full one: its
+     * minimum is that of a sample, 1e-6 rad is far below its error */
+    const double tol = row_step > 1 ? 1e-6 : 1e-9;
     double w[3] = {0, 0, 0}, n, Ec, e1[3], e2[3], step[5];
     const double zero[3] = {0, 0, 0};
     const fm_objective obj = solve_omega ? FM_OBJ_ML2 : FM_OBJ_ML2_TRANSLATION;
@@ -368,7 +372,8 @@ static fm_status ml2_gauss_newton(fm_plan *p, cl_mem wts, int solve_omega, int m
     double R[3] = {0, 0, 0}, gp[3] = {0, 0, 0}, sp[3] = {0, 0, 0};
     int have_prev = 0;
     *conv = *fallback = 0;
-    fm_status s = fm__given_t_ex(p, T, 1, solve_omega, 0.0, 0.0, 1, wts, &Ec, w, &n, NULL);
+    fm_status s =
+        fm__given_t_ex(p, T, 1, solve_omega, 0.0, 0.0, row_step, wts, &Ec, w, &n, NULL);
     ++*evals;
     if (s == FM_ERR_DEGENERATE) {
         *fallback = 1;
@@ -379,8 +384,8 @@ static fm_status ml2_gauss_newton(fm_plan *p, cl_mem wts, int solve_omega, int m
     for (int it = 0; it < max_iter; ++it) {
         int ok = 0;
         double g[2], hi[4];
-        if ((s = fm__gauss_newton_step(p, obj, 1, T, solve_omega ? w : zero, wts, step, g, hi,
-                                       &ok)) != FM_OK)
+        if ((s = fm__gauss_newton_step(p, obj, row_step, T, solve_omega ? w : zero, wts, step, g,
+                                       hi, &ok)) != FM_OK)
             return s;
         ++*evals;
         const double dh = hi[0] * hi[3] - hi[1] * hi[1];
@@ -442,7 +447,7 @@ static fm_status ml2_gauss_newton(fm_plan *p, cl_mem wts, int solve_omega, int m
             for (int k = 0; k < 3; ++k)
                 P[k] = T[k] + step[0] * e1[k] + step[1] * e2[k];
             fm__unit3(P);
-            s = fm__given_t_ex(p, P, 1, solve_omega, 0.0, 0.0, 1, wts, &E1, w1, &n, NULL);
+            s = fm__given_t_ex(p, P, 1, solve_omega, 0.0, 0.0, row_step, wts, &E1, w1, &n, NULL);
             ++*evals;
             if (s == FM_ERR_DEGENERATE) {
                 s = FM_OK;
@@ -466,7 +471,7 @@ static fm_status ml2_gauss_newton(fm_plan *p, cl_mem wts, int solve_omega, int m
                 len *= 0.5;
             }
         }
-        if (!accepted || len < 1e-9) {
+        if (!accepted || len < tol) {
             *conv = 1;
             break;
         }
@@ -490,10 +495,13 @@ fm_status fm__bh_ml2(fm_plan *p, const fm_moments *m, fm_motion *out)
     int evals = 0, conv = 0;
     out->flags &= ~FM_FLAG_CONVERGED;
     const int it = p->options.max_iterations;
-    if (c.step > 1 && (s = fm__sphere_newton(ml2_fn, &c, T, it, &E, &evals, &conv)) != FM_OK)
-        return s;
     int fallback = 0;
-    if ((s = ml2_gauss_newton(p, NULL, 1, it, T, &E, &evals, &conv, &fallback)) != FM_OK)
+    if (c.step > 1 &&
+        ((s = ml2_gauss_newton(p, NULL, 1, c.step, it, T, &E, &evals, &conv, &fallback)) !=
+             FM_OK ||
+         (fallback && (s = fm__sphere_newton(ml2_fn, &c, T, it, &E, &evals, &conv)) != FM_OK)))
+        return s;
+    if ((s = ml2_gauss_newton(p, NULL, 1, 1, it, T, &E, &evals, &conv, &fallback)) != FM_OK)
         return s;
     c.step = 1;
     if (fallback && (s = fm__sphere_newton(ml2_fn, &c, T, it, &E, &evals, &conv)) != FM_OK)
@@ -545,17 +553,22 @@ fm_status fm__ml2_refine_step(fm_plan *p, cl_mem wts, int solve_omega, double c2
     fm_status s;
     *conv = 0;
     const int it = p->options.max_iterations;
-    if (c.step > 1 && (s = fm__sphere_newton(ml2w_fn, &c, T, it, E, evals, conv)) != FM_OK)
+    /* the plain objective by Gauss-Newton, the noise-corrected one (c2 > 0,
+     * whose residuals the Jacobian pass does not model) by Newton */
+    int fallback = c2 != 0;
+    if (c.step > 1 && !fallback &&
+        (s = ml2_gauss_newton(p, wts, solve_omega, c.step, it, T, E, evals, conv, &fallback)) !=
+            FM_OK)
+        return s;
+    if (c.step > 1 && fallback &&
+        (s = fm__sphere_newton(ml2w_fn, &c, T, it, E, evals, conv)) != FM_OK)
         return s;
     if (phases == 2 && c.step > 1)
         return FM_OK; /* coarse only: E is that of every n-th row */
     c.step = 1;
-    if (c2 == 0) { /* the plain objective: Gauss-Newton */
-        int fallback = 0;
-        if ((s = ml2_gauss_newton(p, wts, solve_omega, it, T, E, evals, conv, &fallback)) !=
-                FM_OK ||
-            !fallback)
-            return s;
-    }
-    return fm__sphere_newton(ml2w_fn, &c, T, it, E, evals, conv);
+    fallback = c2 != 0;
+    if (!fallback &&
+        (s = ml2_gauss_newton(p, wts, solve_omega, 1, it, T, E, evals, conv, &fallback)) != FM_OK)
+        return s;
+    return fallback ? fm__sphere_newton(ml2w_fn, &c, T, it, E, evals, conv) : FM_OK;
 }

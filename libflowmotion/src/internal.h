@@ -108,7 +108,7 @@ struct fm_plan {
      * correlation pass, and the per-constraint tau_j of the constraint pass
      * (float4 per grid centre: tau, 1 = valid / 0) with their host copy and
      * per-constraint scratch (residual, weight, selection) */
-    cl_kernel k_jacobian, k_lagcorr;
+    cl_kernel k_jacobian, k_gn_sums, k_lagcorr; /* k_gn_sums: fm_jacobian's Gauss-Newton form */
     cl_mem cov_res, taus;
     float *tau_host, *con_r, *con_w, *con_sel;
     uint8_t *con_keep; /* robust subspace: the constraints the Tukey pass kept */
@@ -319,13 +319,13 @@ fm_status fm__jacobian_sums(fm_plan *p, fm_objective obj, const double T[3],
 /* One Gauss-Newton step of the (weighted) objective obj (FM_OBJ_ML2, or
  * FM_OBJ_ML2_TRANSLATION: T only, step[2..4] = 0) from (T, Omega) on the
  * bound field: step = -(sum w J J^T)^-1 sum w e J over (t1, t2, Omega) in
- * T's tangent basis (fm__tangent_basis). exact 0: the covariance's sampled
- * rows and pixels (a start), 1: every row and pixel (a minimisation to
- * precision). g_t (or NULL): the gradient's T part, sum w e J_t; hi_tt (or
+ * T's tangent basis (fm__tangent_basis). row_step 0: the covariance's
+ * sampled rows and pixels (a start); n >= 1: every n-th row (as the given-T
+ * pass with that row step) and every pixel (a minimisation to precision). g_t (or NULL): the gradient's T part, sum w e J_t; hi_tt (or
  * NULL): the T block of H^-1, the inverse of the Gauss-Newton matrix of E
  * after the best Omega. *ok = 0 (nothing written) when H is singular. One
  * Jacobian pass. */
-fm_status fm__gauss_newton_step(fm_plan *p, fm_objective obj, int exact, const double T[3],
+fm_status fm__gauss_newton_step(fm_plan *p, fm_objective obj, int row_step, const double T[3],
                                 const double omega[3], cl_mem weights, double step[5],
                                 double g_t[2], double hi_tt[4], int *ok);
 /* As fm__covariance with FM_OBJ_ML2 (the Omega of [EB] eq. 14 for out->T),

@@ -304,15 +304,15 @@ fm_status fm__pass_constraints(fm_plan *p, const fm_field *f, double sigma_d, ui
 /* ---- covariance ------------------------------------------------------------ */
 fm_status fm__pass_jacobian(fm_plan *p, const fm_field *f, const double T[3],
                             const double omega[3], const double e1[3], const double e2[3],
-                            int kobj, cl_mem wts, int row_step, double amin2, cl_mem res,
-                            double sum[FM_NCOV], size_t *srows_out)
+                            int kobj, cl_mem wts, int row_step, double amin2, int gn,
+                            cl_mem res, double sum[FM_NCOV], size_t *srows_out)
 {
     const cl_double4 t4 = {{T[0], T[1], T[2], 0}}, w4 = {{omega[0], omega[1], omega[2], 0}};
     const cl_double4 a4 = {{e1[0], e1[1], e1[2], 0}}, b4 = {{e2[0], e2[1], e2[2], 0}};
     const cl_int ko = kobj, has_w = wts != NULL, sum_step = row_step;
     const cl_mem wb = wts ? wts : p->dummy_mask;
     const cl_double px2 = p->camera.fx * p->camera.fy, am2 = amin2;
-    cl_kernel k = p->k_jacobian;
+    cl_kernel k = gn ? p->k_gn_sums : p->k_jacobian;
     cl_uint a;
     cl_int err = set_field_args(p, k, f, &a);
     if (err == CL_SUCCESS)

@@ -91,11 +91,12 @@ fm_status fm__pass_constraints(fm_plan *p, const fm_field *f, double sigma_d, ui
 /* The FM_NCOV sums of the Jacobian pass (fm_jacobian) for objective kobj
  * at (T, Omega) in the tangent basis (e1, e2), weighted by wts (or NULL),
  * summed over every row_step-th row (the caller scales); writes the
- * residual image res. *srows: the rows summed. */
+ * residual image res. gn: a Gauss-Newton step's sums only (S zero, res not
+ * written). *srows: the rows summed. */
 fm_status fm__pass_jacobian(fm_plan *p, const fm_field *f, const double T[3],
                             const double omega[3], const double e1[3], const double e2[3],
-                            int kobj, cl_mem wts, int row_step, double amin2, cl_mem res,
-                            double sum[FM_NCOV], size_t *srows);
+                            int kobj, cl_mem wts, int row_step, double amin2, int gn,
+                            cl_mem res, double sum[FM_NCOV], size_t *srows);
 /* The FM_NLAGROW lag sums (fm_lagcorr) of the residual image res over every
  * row_step-th row. */
 fm_status fm__pass_lagcorr(fm_plan *p, cl_mem res, int row_step, double sums[FM_NLAGROW]);

@@ -213,11 +213,13 @@ fm_status fm_plan_create(fm_context *ctx, int32_t width, int32_t height,
     }
     const char *names[] = {"fm_moments",     "fm_moments_t", "fm_depth",
                            "fm_constraints", "fm_constraints_dense", "fm_given_t",
-                           "fm_evidence", "fm_lagrange", "fm_jacobian", "fm_lagcorr"};
+                           "fm_evidence", "fm_lagrange", "fm_jacobian", "fm_gn_sums",
+                           "fm_lagcorr"};
     cl_kernel *kernels[] = {&p->k_moments,     &p->k_moments_t,         &p->k_depth,
                             &p->k_constraints, &p->k_constraints_dense, &p->k_given_t,
-                            &p->k_evidence, &p->k_lagrange, &p->k_jacobian, &p->k_lagcorr};
-    for (int i = 0; i < 10; ++i) {
+                            &p->k_evidence, &p->k_lagrange, &p->k_jacobian, &p->k_gn_sums,
+                            &p->k_lagcorr};
+    for (size_t i = 0; i < sizeof names / sizeof names[0]; ++i) {
         *kernels[i] = clCreateKernel(ctx->program, names[i], &err);
         if (err != CL_SUCCESS) {
             s = fm__fail_cl(err, "clCreateKernel");
@@ -372,7 +374,8 @@ void fm_plan_destroy(fm_plan *p)
             clReleaseMemObject(bufs[i]);
     cl_kernel ks[] = {p->k_moments,     p->k_moments_t,         p->k_depth,
                       p->k_constraints, p->k_constraints_dense, p->k_given_t,
-                      p->k_evidence, p->k_lagrange, p->k_jacobian, p->k_lagcorr};
+                      p->k_evidence, p->k_lagrange, p->k_jacobian, p->k_gn_sums,
+                      p->k_lagcorr};
     for (size_t i = 0; i < sizeof ks / sizeof ks[0]; ++i)
         if (ks[i])
             clReleaseKernel(ks[i]);
