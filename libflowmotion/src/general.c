@@ -4,10 +4,12 @@
  * (bh-general; the second minimum of a planar scene, the per-tile error of
  * the robust search), and the ML_2 refinement ([BH] 3.2, eq. 17: the flow
  * residual after the best depth and rotation, bh-ml2 and auto's
- * fm__ml2_refine), one given-T pass ([EB] eq. 14, given_t.c) per
- * evaluation.
+ * fm__ml2_refine), minimised by Gauss-Newton (one Jacobian pass,
+ * covariance.c, and one given-T pass, [EB] eq. 14, given_t.c, per step).
  *
- * The minimisers (Newton on the sphere, the lattice search) are sphere.c's;
+ * The minimisers of the ML_ab search (Newton on the sphere, the lattice
+ * search; for ML_2 only where Gauss-Newton cannot start, and for the
+ * noise-corrected objective of auto) are sphere.c's;
  * the orientation of T by the depth sign is bh.c's. Allocates nothing: the
  * lattice's scratch is the plan's (p->lattice, FM_LATTICE_MAX_GRID). */
 #include <float.h>

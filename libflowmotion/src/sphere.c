@@ -1,7 +1,8 @@
 /* sphere.c - minimisers of the direction searches, independent of any
  * objective: Newton's method on the unit sphere (the ML_ab search of [BH]
- * section 5, eq. 72-75, and the ML_2 refinement of [BH] 3.2, eq. 17, in
- * general.c), the Fibonacci lattice of the coarse hemisphere search
+ * section 5, eq. 72-75, in general.c, and the ML_2 refinement of [BH] 3.2,
+ * eq. 17, where general.c's Gauss-Newton cannot start or for auto's
+ * noise-corrected objective), the Fibonacci lattice of the coarse hemisphere search
  * ([BH] section 5: E(T) = E(-T), so a hemisphere suffices), and Brent's
  * minimiser on a line (the angle phi of [EB] section 2.7, eq. 16,
  * subspace_optimized.c).
