@@ -311,6 +311,22 @@ fm_status fm_plan_estimate_robust(fm_plan *p, fm_method method, const float *flo
                                     out);
         else
             s = fm__estimate_field(p, mi, flow, p->inliers, out);
+        /* general motion on the inliers (bh-ml2): the pixels again by its
+         * own residuals, until T moves by less than 0.02 degrees (robust.c,
+         * fm__robust_reselect; at most 4 rounds, each a bh-ml2 estimate) */
+        for (int round = 0; s == FM_OK && model == FM_MODEL_GENERAL &&
+                            !(mi->needs & FM_NEEDS_CONSTRAINTS) && round < 4; ++round) {
+            const double T0[3] = {out->T[0], out->T[1], out->T[2]};
+            const int it = out->iterations;
+            if ((s = fm__robust_reselect(p, flow, mask, loss, out->T, out->omega, p->inliers,
+                                         wbuf)) != FM_OK ||
+                (s = fm__estimate_field(p, mi, flow, p->inliers, out)) != FM_OK)
+                break;
+            out->iterations += it;
+            const double c = fabs(T0[0] * out->T[0] + T0[1] * out->T[1] + T0[2] * out->T[2]);
+            if (c > cos(0.02 * 3.14159265358979323846 / 180))
+                break;
+        }
         out->iterations += fit.iterations;
     }
     fm__plan_unbind(p);

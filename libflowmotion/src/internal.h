@@ -268,6 +268,11 @@ typedef struct fm_rfit {
     fm_moments mw;         /* moments weighted by the final weights */
     int evals, conv, iterations, irls_conv;
 } fm_rfit;
+/* inliers (weight >= 0.5 and mask) and their weights (wbuf) by the loss on
+ * the residuals across A T of (T, Omega); binds and unbinds the field */
+fm_status fm__robust_reselect(fm_plan *plan, const float *flow, const uint8_t *mask,
+                              fm_robust loss, const double T[3], const double omega[3],
+                              uint8_t *inliers, float *wbuf);
 /* least median of squares over the tiles (or, with start_given, from
  * fit->T, fit->omega), then IRLS with `loss`, at most max_it iterations,
  * until T moves by less than tol rad (Omega by less than tol relative); the

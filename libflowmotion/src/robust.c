@@ -380,3 +380,38 @@ fm_status fm__robust_fit(fm_plan *p, const fm_tiles *t, const fm_moments *all, f
     fit->model = model;
     return irls(p, model, loss, max_it, tol, fit);
 }
+
+/* The inliers of a general-motion estimate by its own residuals: on the
+ * field bound with mask, the residual across A T at (T, Omega) (the ML_2
+ * residual, [BH] eq. 17), its robust scale, the loss's weights into wbuf,
+ * inliers = weight >= 0.5 and mask. The robust bh-ml2 (estimate.c) selects
+ * its pixels this way from its own estimate, not from the ML_ab fit of the
+ * IRLS: where ML_ab is biased (5% noise, T 30 deg off the axis: 12 deg),
+ * its residuals single out the pixels that pull towards its bias, and ML_2
+ * on them inherits a part of it (measured 1.3-2.2 deg off at T_sigma 0.3,
+ * outside every 95% cone). */
+fm_status fm__robust_reselect(fm_plan *p, const float *flow, const uint8_t *mask, fm_robust loss,
+                              const double T[3], const double omega[3], uint8_t *inliers,
+                              float *wbuf)
+{
+    const size_t npix = (size_t)p->width * p->height;
+    fm_status s = fm__plan_bind(p, flow, mask);
+    if (s == FM_OK)
+        s = fm__residuals(p, T, omega, 0);
+    if (s == FM_OK) {
+        double scale = fm__robust_scale(p, 0, NULL);
+        if (!(scale > 0))
+            scale = 1e-12;
+        s = fm__weights(p, loss, fm__loss_constant(loss) * scale);
+    }
+    if (s == FM_OK) {
+        const cl_int err = clEnqueueReadBuffer(p->queue, p->wts, CL_TRUE, 0, npix * sizeof(float),
+                                               wbuf, 0, NULL, NULL);
+        if (err != CL_SUCCESS)
+            s = fm__fail_cl(err, "reading the robust weights");
+    }
+    for (size_t i = 0; s == FM_OK && i < npix; ++i)
+        inliers[i] = wbuf[i] >= 0.5f && (!mask || mask[i]);
+    fm__plan_unbind(p);
+    return s;
+}

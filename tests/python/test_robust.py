@@ -213,3 +213,32 @@ def test_robust_weights_are_zero_at_invalid_pixels(ctx, rng):
                 m = plan.estimate(flow, method=method, robust=loss, mask=mask)
                 assert m.weights is not None, (method, loss)
                 assert np.all(np.asarray(m.weights)[invalid] == 0), (method, loss)
+
+
+@pytest.mark.parametrize("loss", ["tukey", "cauchy"])
+def test_robust_ml2_does_not_inherit_the_ml_ab_bias(ctx, loss):
+    """64 x 64, FOV 30, T 30 deg off the axis, 5% Gaussian noise: the IRLS
+    behind every robust general-motion estimate fits ML_ab, 12 deg off here
+    (its noise bias); bh-ml2 on the pixels that fit picked out was 1.32 deg
+    off (rms, Tukey; 20 trials) at T_sigma 0.35, most trials outside the 95%
+    cone. With the pixels reselected by bh-ml2's own residuals (robust.c,
+    fm__robust_reselect) its rms error is within 25% of plain bh-ml2's
+    (measured 0.36-0.37 against 0.33) and its T_sigma honest (0.36-0.37)."""
+    from flowmotion import synth
+    a = np.radians(30.0)
+    sc = synth.scene(64, 64, fov=30, T=(-np.sin(a), 0.0, np.cos(a)), omega=(-0.05, 0.0, -0.1),
+                     depth="uniform:2:4", rho=0.05, rng=7)
+    fields = sc.trials(20, np.random.default_rng(1))
+    errs = {None: [], loss: []}
+    sds = []
+    with ctx.plan(64, 64, sc.camera) as plan:
+        for f in fields:
+            for rob in errs:
+                r = plan.estimate(f, method="bh-ml2", robust=rob)
+                errs[rob].append(np.degrees(ref.angle(r.T, sc.T)))
+                if rob:
+                    sds.append(r.T_sigma_deg)
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errs.items()}
+    sd = float(np.sqrt(np.mean(np.square(sds))))
+    assert rms[loss] <= 1.25 * rms[None], (rms, sd)
+    assert rms[loss] <= 1.5 * sd, (rms, sd)
