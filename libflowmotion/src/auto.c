@@ -729,42 +729,17 @@ static fm_status mlab_choice(fm_plan *p, fm_model best, const fm_moments *mw, do
     double e1[3], e2[3];
     fm__tangent_basis(Tab, e1, e2);
     const double *E[2] = {e1, e2};
-    const double g0 = mw->geom[0], gx = mw->geom[fm__mono(1, 0)], gy = mw->geom[fm__mono(0, 1)],
-                 gr = mw->geom[fm__mono(2, 0)] + mw->geom[fm__mono(0, 2)];
-    const double Q[9] = {g0, 0, -gx, 0, g0, -gy, -gx, -gy, gr};
-    double QT[3], QE[2][3];
-    for (int i = 0; i < 3; ++i) {
-        QT[i] = Q[i * 3] * Tab[0] + Q[i * 3 + 1] * Tab[1] + Q[i * 3 + 2] * Tab[2];
-        for (int k = 0; k < 2; ++k)
-            QE[k][i] = Q[i * 3] * E[k][0] + Q[i * 3 + 1] * E[k][1] + Q[i * 3 + 2] * E[k][2];
-    }
+    const double geom[4] = {mw->geom[0], mw->geom[fm__mono(1, 0)], mw->geom[fm__mono(0, 1)],
+                            mw->geom[fm__mono(2, 0)] + mw->geom[fm__mono(0, 2)]};
     const double s2 = sigma * sigma;
-    const double TQT = Tab[0] * QT[0] + Tab[1] * QT[1] + Tab[2] * QT[2];
-    /* the bias b = -Hs^-1 s^2 E^T Q T at T_ab, Hs the Schur complement of
-     * the signal's H (js.H: the noise's share already taken out) */
-    double Hs[4] = {js.H[0], js.H[1], js.H[5], js.H[6]};
-    if (general) {
-        double Hoo[9], x[3];
-        for (int i = 0; i < 3; ++i)
-            for (int j = 0; j < 3; ++j)
-                Hoo[i * 3 + j] = js.H[(2 + i) * 5 + 2 + j];
-        for (int t = 0; t < 2; ++t) {
-            const double hot[3] = {js.H[2 * 5 + t], js.H[3 * 5 + t], js.H[4 * 5 + t]};
-            if (fm__solve3(Hoo, hot, x) != FM_OK)
-                return FM_OK; /* Omega undetermined: no prediction, keep ML_2 */
-            for (int u = 0; u < 2; ++u)
-                Hs[u * 2 + t] -= js.H[u * 5 + 2] * x[0] + js.H[u * 5 + 3] * x[1] +
-                                 js.H[u * 5 + 4] * x[2];
-        }
-    }
-    const double det = Hs[0] * Hs[3] - Hs[1] * Hs[2];
-    if (!(Hs[0] > 0 && Hs[3] > 0 && det > 1e-12 * Hs[0] * Hs[3]))
-        return FM_OK;
-    double g[2];
-    for (int k = 0; k < 2; ++k)
-        g[k] = s2 * (E[k][0] * QT[0] + E[k][1] * QT[1] + E[k][2] * QT[2]);
-    const double b1 = -(Hs[3] * g[0] - Hs[1] * g[1]) / det,
-                 b2 = -(-Hs[2] * g[0] + Hs[0] * g[1]) / det;
+    /* the bias b = -Hs^-1 s^2 E^T Q T at T_ab (covariance.c), Hs the Schur
+     * complement of the signal's H (js.H: the noise's share already taken
+     * out) */
+    fm_mlab_bias mb;
+    if (!fm__mlab_bias(&js, general, geom, Tab, e1, e2, s2, &mb))
+        return FM_OK; /* Omega undetermined or Hs singular: no prediction, keep ML_2 */
+    const double(*QE)[3] = mb.QE;
+    const double TQT = mb.TQT, *Hs = mb.Hs, det = mb.det, b1 = mb.b[0], b2 = mb.b[1];
     /* The covariance of T_ab: the sandwich H_eff^-1 S H_eff^-1 with the
      * Hessian of the objective it minimises, not the signal's alone: the
      * noise term s^2 T^T Q T curves it too, by s^2 (E^T Q E - (T^T Q T) I)

@@ -287,7 +287,97 @@ static void finish(fm_motion *out, const double C[25], int has_t, double sepx, d
     out->kappa = kappa;
 }
 
+static fm_status covariance_core(fm_plan *p, fm_objective obj, cl_mem weights, fm_motion *out,
+                                 fm_jac_sums *js_out);
+
 fm_status fm__covariance(fm_plan *p, fm_objective obj, cl_mem weights, fm_motion *out)
+{
+    return covariance_core(p, obj, weights, out, NULL);
+}
+
+/* The noise bias of the ML_ab norm ([BH] section 5, eq. 72-74: e = (A T) x
+ * (u - B Omega)): with flow noise of variance s2 per component (normalised
+ * units), E[sum w e^2] = E_clean + s2 T^T Q T, Q = sum w A^T A = [[Sw, 0,
+ * -Swx], [0, Sw, -Swy], [-Swx, -Swy, Sw(x^2 + y^2)]], whose gradient 2 s2
+ * E^T Q T moves the minimum by b = -Hs^-1 s2 E^T Q T in T's tangent plane,
+ * Hs = H_TT - H_TO H_OO^-1 H_OT (general) or H_TT (translation) of the
+ * signal's H (js: the noise's share removed). auto.c derives it and chooses
+ * by it (mlab_choice); bh-general reports it (fm__covariance_mlab). geom:
+ * Sw, Swx, Swy, Sw(x^2 + y^2) of the weighted moments. Returns 0 where Hs or
+ * H_OO is singular. */
+int fm__mlab_bias(const fm_jac_sums *js, int general, const double geom[4], const double T[3],
+                  const double e1[3], const double e2[3], double s2, fm_mlab_bias *mb)
+{
+    const double *E[2] = {e1, e2};
+    const double g0 = geom[0], gx = geom[1], gy = geom[2], gr = geom[3];
+    const double Q[9] = {g0, 0, -gx, 0, g0, -gy, -gx, -gy, gr};
+    for (int i = 0; i < 3; ++i) {
+        mb->QT[i] = Q[i * 3] * T[0] + Q[i * 3 + 1] * T[1] + Q[i * 3 + 2] * T[2];
+        for (int k = 0; k < 2; ++k)
+            mb->QE[k][i] = Q[i * 3] * E[k][0] + Q[i * 3 + 1] * E[k][1] + Q[i * 3 + 2] * E[k][2];
+    }
+    mb->TQT = T[0] * mb->QT[0] + T[1] * mb->QT[1] + T[2] * mb->QT[2];
+    double *Hs = mb->Hs;
+    Hs[0] = js->H[0]; Hs[1] = js->H[1]; Hs[2] = js->H[5]; Hs[3] = js->H[6];
+    if (general) {
+        double Hoo[9], x[3];
+        for (int i = 0; i < 3; ++i)
+            for (int j = 0; j < 3; ++j)
+                Hoo[i * 3 + j] = js->H[(2 + i) * 5 + 2 + j];
+        for (int t = 0; t < 2; ++t) {
+            const double hot[3] = {js->H[2 * 5 + t], js->H[3 * 5 + t], js->H[4 * 5 + t]};
+            if (fm__solve3(Hoo, hot, x) != FM_OK)
+                return 0;
+            for (int u = 0; u < 2; ++u)
+                Hs[u * 2 + t] -= js->H[u * 5 + 2] * x[0] + js->H[u * 5 + 3] * x[1] +
+                                 js->H[u * 5 + 4] * x[2];
+        }
+    }
+    mb->det = Hs[0] * Hs[3] - Hs[1] * Hs[2];
+    if (!(Hs[0] > 0 && Hs[3] > 0 && mb->det > 1e-12 * Hs[0] * Hs[3]))
+        return 0;
+    double g[2];
+    for (int k = 0; k < 2; ++k)
+        g[k] = s2 * (E[k][0] * mb->QT[0] + E[k][1] * mb->QT[1] + E[k][2] * mb->QT[2]);
+    mb->b[0] = -(Hs[3] * g[0] - Hs[1] * g[1]) / mb->det;
+    mb->b[1] = -(-Hs[2] * g[0] + Hs[0] * g[1]) / mb->det;
+    return 1;
+}
+
+fm_status fm__covariance_mlab(fm_plan *p, const fm_moments *m, cl_mem weights, fm_motion *out)
+{
+    if (!p->options.covariance) {
+        fm__covariance_skipped(out);
+        return FM_OK;
+    }
+    fm_jac_sums js;
+    js.n = 0;
+    fm_status s = covariance_core(p, FM_OBJ_MLAB, weights, out, &js);
+    if (s != FM_OK || !(out->flags & FM_FLAG_HAS_T) || !(js.n > 6) ||
+        !(out->T_sigma_deg < 90) || !(out->sigma_px > 0))
+        return s;
+    /* the bias at the estimate, for the noise its residuals show, added to
+     * the T block: the cone then covers the mean squared error, not the
+     * spread alone (64 px, FOV 30, T 30 deg off the axis, 5% noise:
+     * bh-general 12 deg off at T_sigma 1.2-1.5, every trial outside its
+     * cone) */
+    const double geom[4] = {m->geom[0], m->geom[fm__mono(1, 0)], m->geom[fm__mono(0, 1)],
+                            m->geom[fm__mono(2, 0)] + m->geom[fm__mono(0, 2)]};
+    const double s2 = out->sigma_px * out->sigma_px / (p->camera.fx * p->camera.fy);
+    fm_mlab_bias mb;
+    if (!fm__mlab_bias(&js, 1, geom, out->T, out->tangent, out->tangent + 3, s2, &mb))
+        return FM_OK;
+    const double *b = mb.b;
+    out->cov[0] += b[0] * b[0];
+    out->cov[1] += b[0] * b[1];
+    out->cov[5] += b[1] * b[0];
+    out->cov[6] += b[1] * b[1];
+    out->T_sigma_deg = sqrt(fmax(out->cov[0] + out->cov[6], 0.0)) * 180 / FM_PI;
+    return FM_OK;
+}
+
+static fm_status covariance_core(fm_plan *p, fm_objective obj, cl_mem weights, fm_motion *out,
+                                 fm_jac_sums *js_out)
 {
     memset(out->cov, 0, sizeof out->cov);
     memset(out->tangent, 0, sizeof out->tangent);
@@ -325,6 +415,8 @@ fm_status fm__covariance(fm_plan *p, fm_objective obj, cl_mem weights, fm_motion
         C[12] = C[18] = C[24] = FM_OMEGA_UNDETERMINED;
     }
     finish(out, C, has_t, js.sepx, wobs - np, kappa);
+    if (js_out)
+        *js_out = js;
     return FM_OK;
 }
 

@@ -280,9 +280,10 @@ fm_status fm_plan_estimate_robust(fm_plan *p, fm_method method, const float *flo
         s = fm__general_finish(&fit.mw, fit.T, fit.omega, fit.E, fit.evals, fit.conv, out);
         if (s == FM_OK)
             s = fm__check_translation(p, NULL, out);
-        /* the covariance of the weighted ML_ab fit, IRLS weights in H and S */
+        /* the covariance of the weighted ML_ab fit, IRLS weights in H and S,
+         * with its noise bias (fm__covariance_mlab) */
         if (s == FM_OK)
-            s = fm__report_covariance(p, (fm_objective)mi->cov_objective, p->wts, out);
+            s = fm__covariance_mlab(p, &fit.mw, p->wts, out);
         out->n_valid = all.n_valid;
         out->iterations = fit.iterations;
     } else if (s == FM_OK && direct && model == FM_MODEL_TRANSLATION) {

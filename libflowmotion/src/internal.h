@@ -321,6 +321,18 @@ typedef struct {
 fm_status fm__jacobian_sums(fm_plan *p, fm_objective obj, const double T[3],
                             const double omega[3], cl_mem weights, fm_jac_sums *js,
                             double *kappa);
+/* The first-order noise bias b of an ML_ab estimate (covariance.c), with
+ * the terms auto's choice of refinement reuses: Q T, Q e_k, T^T Q T, the
+ * Schur complement Hs (2 x 2) and its determinant. */
+typedef struct {
+    double QT[3], QE[2][3], TQT, Hs[4], det, b[2];
+} fm_mlab_bias;
+int fm__mlab_bias(const fm_jac_sums *js, int general, const double geom[4], const double T[3],
+                  const double e1[3], const double e2[3], double s2, fm_mlab_bias *mb);
+/* bh-general's covariance (FM_OBJ_MLAB, weights or NULL, m the moments of
+ * the same weights) with b b^T added to its T block (the option
+ * covariance as fm__report_covariance) */
+fm_status fm__covariance_mlab(fm_plan *p, const fm_moments *m, cl_mem weights, fm_motion *out);
 /* One Gauss-Newton step of the (weighted) objective obj (FM_OBJ_ML2, or
  * FM_OBJ_ML2_TRANSLATION: T only, step[2..4] = 0) from (T, Omega) on the
  * bound field: step = -(sum w J J^T)^-1 sum w e J over (t1, t2, Omega) in

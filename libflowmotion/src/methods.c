@@ -154,7 +154,9 @@ fm_status fm__estimate_core(fm_plan *plan, const fm_method_info *mi, const fm_mo
     /* the covariance of the estimate: the first-order perturbation of the
      * method's own objective (covariance.c); the subspace methods fill
      * theirs at the constraint level (subspace.c) */
-    if (s == FM_OK && mi->cov_objective != FM_COV_NONE)
+    if (s == FM_OK && mi->cov_objective == FM_OBJ_MLAB)
+        s = fm__covariance_mlab(plan, m, NULL, out); /* with its noise bias */
+    else if (s == FM_OK && mi->cov_objective != FM_COV_NONE)
         s = fm__report_covariance(plan, (fm_objective)mi->cov_objective, NULL, out);
     if (s != FM_OK) {
         memset(out, 0, sizeof *out);

@@ -163,8 +163,9 @@ def row_step(w, h):
     return int(max(1, min(w * h // 65536, max(1, h // 8))))
 
 
-def reference_cov(flow, cam, T, omega, obj, mask=None, weights=None):
-    """(cov 5 x 5, sigma_px, kappa) of objective obj at (T, Omega)."""
+def reference_cov(flow, cam, T, omega, obj, mask=None, weights=None, with_h=False):
+    """(cov 5 x 5, sigma_px, kappa) of objective obj at (T, Omega); with_h:
+    also the signal's H (5 x 5, the noise's share of the T block removed)."""
     h, w = flow.shape[:2]
     e, ok = residuals(flow, cam, T, omega, obj, mask)
     J = jacobian(flow, cam, T, omega, obj, mask)
@@ -210,7 +211,28 @@ def reference_cov(flow, cam, T, omega, obj, mask=None, weights=None):
     Hi = np.linalg.inv(H)
     C = np.zeros((5, 5))
     C[np.ix_(idx, idx)] = kappa * nobs / (nobs - p) * Hi @ S @ Hi
+    if with_h:
+        return C, sigma, kappa, H
     return C, sigma, kappa
+
+
+def reference_mlab_bias(flow, cam, T, H, sigma, mask=None, weights=None):
+    """The first-order noise bias of an ML_ab estimate in T's tangent basis:
+    E[sum e^2] = E_clean + s^2 T^T Q T (Q = sum A^T A over the valid pixels,
+    s = sigma_px / sqrt(fx fy)), so b = -Hs^-1 s^2 E^T Q T with Hs the
+    Schur complement of the signal's H (Omega profiled out)."""
+    h, w = flow.shape[:2]
+    x, y = coords(w, h, cam)
+    ok = valid(flow, mask)
+    wt = np.ones((h, w)) if weights is None else np.asarray(weights, np.float64)
+    ok &= wt > 0
+    x, y, wt = x[ok], y[ok], wt[ok]
+    Q = np.array([[wt.sum(), 0, -(wt * x).sum()], [0, wt.sum(), -(wt * y).sum()],
+                  [-(wt * x).sum(), -(wt * y).sum(), (wt * (x * x + y * y)).sum()]])
+    Hs = H[:2, :2] - H[:2, 2:] @ np.linalg.solve(H[2:, 2:], H[2:, :2])
+    E = np.stack(tangent(T), 1)
+    s2 = sigma ** 2 / (cam.fx * cam.fy)
+    return -np.linalg.solve(Hs, s2 * E.T @ Q @ np.asarray(T, float))
 
 
 def assert_cov_close(C, R, rtol):
@@ -273,13 +295,19 @@ def test_general_motion_covariance_matches_reference(ctx, rng, cam_i, method, ob
     mask[10:14, 20:30] = 0
     with ctx.plan(w, h, cam) as plan:
         m = plan.estimate(flow, method=method, mask=mask)
-    C, sigma, kappa = reference_cov(flow, cam, m.T, m.omega, obj, mask)
+    C, sigma, kappa, H = reference_cov(flow, cam, m.T, m.omega, obj, mask, with_h=True)
+    if method == "bh-general":  # the cone of the mean squared error (covariance.c)
+        b = reference_mlab_bias(flow, cam, m.T, H, sigma, mask)
+        C[:2, :2] += np.outer(b, b)
     e1, e2 = tangent(m.T)
     np.testing.assert_allclose(m.tangent, np.stack([e1, e2], 1), rtol=0, atol=1e-15)
     assert m.kappa == pytest.approx(kappa, rel=1e-9)
-    assert_cov_close(m.cov, C, 1e-9)
+    # bh-general's bias term takes Q from the moments pass, whose geometric
+    # sums carry float32 partial sums (3e-8 measured at 403 x 341): 1e-7
+    tol = 1e-7 if method == "bh-general" else 1e-9
+    assert_cov_close(m.cov, C, tol)
     assert m.sigma_px == pytest.approx(sigma, rel=1e-9)
-    assert m.T_sigma_deg == pytest.approx(math.degrees(math.sqrt(C[0, 0] + C[1, 1])), rel=1e-9)
+    assert m.T_sigma_deg == pytest.approx(math.degrees(math.sqrt(C[0, 0] + C[1, 1])), rel=tol)
     # the noise estimate is the noise (0.3 px per component)
     assert m.sigma_px == pytest.approx(0.3, rel=0.05)
 
@@ -339,9 +367,12 @@ def test_robust_covariance_uses_the_weights(ctx, rng):
     with ctx.plan(w, h, cam) as plan:
         m = plan.estimate(flow, method="bh-general", robust="tukey")
     assert m.weights[:20, :30].mean() < 0.05
-    C, sigma, kappa = reference_cov(flow, cam, m.T, m.omega, "mlab", weights=m.weights)
+    C, sigma, kappa, H = reference_cov(flow, cam, m.T, m.omega, "mlab", weights=m.weights,
+                                       with_h=True)
+    b = reference_mlab_bias(flow, cam, m.T, H, sigma, weights=m.weights)
+    C[:2, :2] += np.outer(b, b)  # the cone of the mean squared error
     assert m.kappa == pytest.approx(kappa, rel=1e-9)
-    assert_cov_close(m.cov, C, 1e-9)
+    assert_cov_close(m.cov, C, 1e-7)  # Q from the weighted moments (float32 partial sums)
     assert m.sigma_px == pytest.approx(sigma, rel=1e-9)
 
 
@@ -689,3 +720,25 @@ def test_ml2_estimate_is_the_objective_minimum(ctx):
     step = np.linalg.solve(J.T @ J, J.T @ e)
     print("Gauss-Newton step from the estimate:", np.hypot(step[0], step[1]), "rad")
     assert np.hypot(step[0], step[1]) < 1e-8
+
+
+def test_bh_general_cone_covers_its_noise_bias(ctx):
+    """64 x 64, FOV 30, T 30 deg off the axis, 5% noise: bh-general (ML_ab)
+    is 12 deg off by its noise bias, and its sandwich covariance alone
+    (T_sigma 1.2) left every trial outside the 95% cone. With b b^T added
+    (covariance.c, fm__covariance_mlab) the cone covers the truth in every
+    trial; it is conservative there (T_sigma 41-52 deg: b is evaluated with
+    the noise of bh-general's own residuals, inflated by its misfit, and at
+    this size the first order overshoots), and at 1% noise about right
+    (measured rms error 0.61, rms T_sigma 0.62)."""
+    from flowmotion import synth
+    a = np.radians(30.0)
+    for rho, lo, hi in ((0.05, 0.9, 1.0), (0.01, 0.85, 1.0)):
+        sc = synth.scene(64, 64, fov=30, T=(-np.sin(a), 0.0, np.cos(a)),
+                         omega=(-0.05, 0.0, -0.1), depth="uniform:2:4", rho=rho, rng=7)
+        inside = []
+        with ctx.plan(64, 64, sc.camera) as plan:
+            for f in sc.trials(20, np.random.default_rng(1)):
+                r = plan.estimate(f, method="bh-general")
+                inside.append(np.degrees(ref.angle(r.T, sc.T)) <= 2.45 * r.T_sigma_deg)
+        assert lo <= np.mean(inside) <= hi, (rho, np.mean(inside))
