@@ -313,20 +313,29 @@ fm_status fm_plan_estimate_robust(fm_plan *p, fm_method method, const float *flo
         else
             s = fm__estimate_field(p, mi, flow, p->inliers, out);
         /* general motion on the inliers (bh-ml2): the pixels again by its
-         * own residuals, until T moves by less than 0.02 degrees (robust.c,
-         * fm__robust_reselect; at most 4 rounds, each a bh-ml2 estimate) */
-        for (int round = 0; s == FM_OK && model == FM_MODEL_GENERAL &&
-                            !(mi->needs & FM_NEEDS_CONSTRAINTS) && round < 4; ++round) {
-            const double T0[3] = {out->T[0], out->T[1], out->T[2]};
-            const int it = out->iterations;
-            if ((s = fm__robust_reselect(p, flow, mask, loss, out->T, out->omega, p->inliers,
-                                         wbuf)) != FM_OK ||
-                (s = fm__estimate_field(p, mi, flow, p->inliers, out)) != FM_OK)
-                break;
-            out->iterations += it;
-            const double c = fabs(T0[0] * out->T[0] + T0[1] * out->T[1] + T0[2] * out->T[2]);
-            if (c > cos(0.02 * 3.14159265358979323846 / 180))
-                break;
+         * own residuals and the ML_2 refinement from its T on them, until T
+         * moves by less than 0.02 degrees (at most 4 rounds; robust.c,
+         * fm__robust_reselect), then the estimate on the final pixels */
+        if (s == FM_OK && model == FM_MODEL_GENERAL && !(mi->needs & FM_NEEDS_CONSTRAINTS)) {
+            double T[3] = {out->T[0], out->T[1], out->T[2]};
+            double w[3] = {out->omega[0], out->omega[1], out->omega[2]};
+            int evals = out->iterations;
+            for (int round = 0; s == FM_OK && round < 4; ++round) {
+                const double T0[3] = {T[0], T[1], T[2]};
+                if ((s = fm__robust_reselect(p, flow, mask, loss, T, w, p->inliers, wbuf)) !=
+                        FM_OK ||
+                    (s = fm__plan_bind(p, flow, p->inliers)) != FM_OK)
+                    break;
+                s = fm__ml2_from(p, T, w, &evals);
+                fm__plan_unbind(p);
+                const double c = fabs(T0[0] * T[0] + T0[1] * T[1] + T0[2] * T[2]);
+                if (c > cos(0.02 * 3.14159265358979323846 / 180))
+                    break;
+            }
+            if (s == FM_OK &&
+                (s = fm__robust_reselect(p, flow, mask, loss, T, w, p->inliers, wbuf)) == FM_OK &&
+                (s = fm__estimate_field(p, mi, flow, p->inliers, out)) == FM_OK)
+                out->iterations += evals;
         }
         out->iterations += fit.iterations;
     }

@@ -540,6 +540,17 @@ static fm_status ml2w_fn(void *ctx, const double T[3], double *E)
     return s;
 }
 
+fm_status fm__ml2_from(fm_plan *p, double T[3], double omega[3], int *evals)
+{
+    double E, n;
+    int conv = 0;
+    const int step = fm__given_t_coarse_step(p);
+    fm_status s = fm__ml2_refine_step(p, NULL, 1, 0.0, 0.0, 2, step, T, &E, evals, &conv);
+    if (s == FM_OK)
+        s = fm__given_t_ex(p, T, 1, 1, 0.0, 0.0, step, NULL, &E, omega, &n, NULL);
+    return s == FM_ERR_DEGENERATE ? FM_OK : s;
+}
+
 fm_status fm__ml2_refine(fm_plan *p, cl_mem wts, int solve_omega, double c2, double s2,
                          int phases, double T[3], double *E, int *evals, int *conv)
 {

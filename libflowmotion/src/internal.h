@@ -418,6 +418,10 @@ fm_status fm__finish_with_rotation(fm_plan *plan, const fm_moments *m, fm_motion
  * full field; 2: on every n-th row only (a cheap approximation) */
 fm_status fm__ml2_refine(fm_plan *plan, cl_mem wts, int solve_omega, double c2, double s2,
                          int phases, double T[3], double *E, int *evals, int *conv);
+/* ML_2 from T on the bound field (unweighted, on the coarse phases' every
+ * n-th row only), then Omega by eq. 14 for the result on the same rows: the
+ * pixel selection rounds of the robust bh-ml2 (estimate.c) */
+fm_status fm__ml2_from(fm_plan *plan, double T[3], double omega[3], int *evals);
 /* the same with the row step of the coarse phases given (fm__ml2_refine:
  * fm__given_t_coarse_step) */
 fm_status fm__ml2_refine_step(fm_plan *plan, cl_mem wts, int solve_omega, double c2, double s2,
