@@ -24,7 +24,8 @@
  * 3. fm_plan_estimate_robust (estimate.c, from these pieces): bh-general, bh-translation and bh-rotation use
  *    the final weights directly; the other methods run on the pixels whose
  *    final weight is at least 0.5 (an inlier mask ANDed with the caller's
- *    mask). Cauchy and Huber (whose weights never reach zero) follow a Tukey
+ *    mask), bh-ml2 then on the pixels its own residuals select
+ *    (fm__robust_reselect, below). Cauchy and Huber (whose weights never reach zero) follow a Tukey
  *    pass: the pixels Tukey rejects stay rejected, then the loss's own IRLS
  *    runs from the Tukey solution.
  * auto.c uses the same pieces (fm__robust_*). This file has no public entry
