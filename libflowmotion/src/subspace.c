@@ -262,6 +262,19 @@ static double cover_2x2(double C[4], const double J[4])
     return ratio;
 }
 
+/* out = scale A M A (2 x 2, A symmetric), exactly symmetric */
+static void congruence_2x2(const double A[4], const double M[4], double scale, double out[4])
+{
+    double tmp[4];
+    for (int a = 0; a < 2; ++a)
+        for (int b = 0; b < 2; ++b)
+            tmp[a * 2 + b] = A[a * 2] * M[b] + A[a * 2 + 1] * M[2 + b];
+    for (int a = 0; a < 2; ++a)
+        for (int b = 0; b < 2; ++b)
+            out[a * 2 + b] = scale * (tmp[a * 2] * A[b] + tmp[a * 2 + 1] * A[2 + b]);
+    out[1] = out[2] = 0.5 * (out[1] + out[2]);
+}
+
 /* ---- the covariance of T at the constraint level ([EB] section 3) --------
  * The estimators solve (D~ - lambda M') T = 0 with D~ = D - c M (c = sigma^2
  * for subspace-unbiased with a known sigma, else 0) and M' = I (biased,
@@ -376,15 +389,7 @@ static fm_status subspace_covariance(fm_plan *p, fm_method method, const double 
     double Ctt[4];
     if (n > 2 && A2[0] > 0 && A2[3] > 0 && det > 1e-12 * A2[0] * A2[3]) {
         const double Ai[4] = {A2[3] / det, -A2[1] / det, -A2[2] / det, A2[0] / det};
-        const double scale = kappa_c;
-        double tmp[4];
-        for (int a = 0; a < 2; ++a)
-            for (int b = 0; b < 2; ++b)
-                tmp[a * 2 + b] = Ai[a * 2] * QSQ[b] + Ai[a * 2 + 1] * QSQ[2 + b];
-        for (int a = 0; a < 2; ++a)
-            for (int b = 0; b < 2; ++b)
-                Ctt[a * 2 + b] = scale * (tmp[a * 2] * Ai[b] + tmp[a * 2 + 1] * Ai[2 + b]);
-        Ctt[1] = Ctt[2] = 0.5 * (Ctt[1] + Ctt[2]);
+        congruence_2x2(Ai, QSQ, kappa_c, Ctt);
         Ctt_p = Ctt;
         /* the block check: J = g / (g - 1) A2^-1 (sum Q s_b s_b^T Q^T) A2^-1 */
         double Sb[4] = {0};
@@ -401,13 +406,7 @@ static fm_status subspace_covariance(fm_plan *p, fm_method method, const double 
         Sb[2] = Sb[1];
         if (g >= 4 && Ctt[0] > 0 && Ctt[0] * Ctt[3] > Ctt[1] * Ctt[1]) {
             double J[4];
-            for (int a = 0; a < 2; ++a)
-                for (int b = 0; b < 2; ++b)
-                    tmp[a * 2 + b] = Ai[a * 2] * Sb[b] + Ai[a * 2 + 1] * Sb[2 + b];
-            for (int a = 0; a < 2; ++a)
-                for (int b = 0; b < 2; ++b)
-                    J[a * 2 + b] = g / (g - 1.0) * (tmp[a * 2] * Ai[b] + tmp[a * 2 + 1] * Ai[2 + b]);
-            J[1] = J[2] = 0.5 * (J[1] + J[2]);
+            congruence_2x2(Ai, Sb, g / (g - 1.0), J);
             double Cc[4] = {Ctt[0], Ctt[1], Ctt[2], Ctt[3]};
             const double ratio = cover_2x2(Cc, J);
             if (ratio > chi2_999_over_k(2 * (g - 1))) {
