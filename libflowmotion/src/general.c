@@ -325,23 +325,6 @@ fm_status fm__bh_general(fm_plan *p, const fm_moments *m, fm_motion *out)
     return s;
 }
 
-typedef struct {
-    fm_plan *p;
-    int step; /* row step of the given-T pass */
-} ml2_ctx;
-
-static fm_status ml2_fn(void *ctx, const double T[3], double *E)
-{
-    double w[3], n;
-    ml2_ctx *c = (ml2_ctx *)ctx;
-    fm_status s = fm__given_t_ex(c->p, T, 1, 1, 0.0, 0.0, c->step, NULL, E, w, &n, NULL);
-    if (s == FM_ERR_DEGENERATE) {
-        *E = HUGE_VAL;
-        return FM_OK;
-    }
-    return s;
-}
-
 /* The full-field ML_2 minimisation ([BH] 3.2, eq. 17, weighted by wts:
  * NULL for none) by Gauss-Newton with variable projection: at (T, Omega(T))
  * one Jacobian pass (covariance.c, every row and pixel) gives the gradient
@@ -425,7 +408,7 @@ static fm_status ml2_gauss_newton(fm_plan *p, cl_mem wts, int solve_omega, int r
         if (!(B[0] > 0) || !(db > 0)) { /* not positive definite: plain Gauss-Newton */
             R[0] = R[1] = R[2] = 0;
             memcpy(B, S, sizeof B);
-            db = dh > 0 ? B[0] * B[2] - B[1] * B[1] : 0;
+            db = B[0] * B[2] - B[1] * B[1];
         }
         step[0] = -(B[2] * g[0] - B[1] * g[1]) / db;
         step[1] = -(-B[1] * g[0] + B[0] * g[1]) / db;
@@ -490,23 +473,12 @@ fm_status fm__bh_ml2(fm_plan *p, const fm_moments *m, fm_motion *out)
     if (s != FM_OK)
         return s;
     double T[3] = {out->T[0], out->T[1], out->T[2]}, E;
-    /* coarse phase on every n-th row, then Newton on the full field from
+    /* the unweighted refinement: every n-th row, then the full field from
      * there (a step or two: the objectives share their minimum up to the
      * sampling of the noise) */
-    ml2_ctx c = {p, fm__given_t_coarse_step(p)};
     int evals = 0, conv = 0;
     out->flags &= ~FM_FLAG_CONVERGED;
-    const int it = p->options.max_iterations;
-    int fallback = 0;
-    if (c.step > 1 &&
-        ((s = ml2_gauss_newton(p, NULL, 1, c.step, it, T, &E, &evals, &conv, &fallback)) !=
-             FM_OK ||
-         (fallback && (s = fm__sphere_newton(ml2_fn, &c, T, it, &E, &evals, &conv)) != FM_OK)))
-        return s;
-    if ((s = ml2_gauss_newton(p, NULL, 1, 1, it, T, &E, &evals, &conv, &fallback)) != FM_OK)
-        return s;
-    c.step = 1;
-    if (fallback && (s = fm__sphere_newton(ml2_fn, &c, T, it, &E, &evals, &conv)) != FM_OK)
+    if ((s = fm__ml2_refine(p, NULL, 1, 0.0, 0.0, 1, T, &E, &evals, &conv)) != FM_OK)
         return s;
     out->iterations += evals;
     memcpy(out->T, T, sizeof T);
@@ -515,11 +487,12 @@ fm_status fm__bh_ml2(fm_plan *p, const fm_moments *m, fm_motion *out)
     return fm__finish_with_rotation(p, m, out);
 }
 
-/* ML_2 refinement for auto (auto.c): the squared flow residual after the
- * best depth ([BH] eq. 17), weighted by the plan's given-T weights
- * (wts) and, with c2 > 0, noise-corrected (kernels/given_t.cl); Omega
- * by eq. 14 (solve_omega) or 0 (translation model). Newton on the sphere
- * from T on every n-th row, then on the full field. */
+/* The ML_2 refinement (bh-ml2 unweighted; auto, the pixel check and the
+ * robust bh-ml2 with weights): the squared flow residual after the best
+ * depth ([BH] eq. 17), weighted by wts (or NULL) and, with c2 > 0,
+ * noise-corrected (kernels/given_t.cl); Omega by eq. 14 (solve_omega) or 0
+ * (translation model). From T on every n-th row, then on the full field,
+ * each phase by ml2_phase. */
 typedef struct {
     fm_plan *p;
     cl_mem wts;
@@ -538,6 +511,20 @@ static fm_status ml2w_fn(void *ctx, const double T[3], double *E)
         return FM_OK;
     }
     return s;
+}
+
+/* One phase, on every c->step-th row: the plain objective by Gauss-Newton;
+ * the noise-corrected one (c2 > 0, whose residuals the Jacobian pass does
+ * not model), and where Gauss-Newton cannot start, by Newton (sphere.c) */
+static fm_status ml2_phase(ml2w_ctx *c, double T[3], double *E, int *evals, int *conv)
+{
+    const int it = c->p->options.max_iterations;
+    int fallback = c->c2 != 0;
+    fm_status s;
+    if (!fallback && (s = ml2_gauss_newton(c->p, c->wts, c->solve_omega, c->step, it, T, E,
+                                           evals, conv, &fallback)) != FM_OK)
+        return s;
+    return fallback ? fm__sphere_newton(ml2w_fn, c, T, it, E, evals, conv) : FM_OK;
 }
 
 fm_status fm__ml2_from(fm_plan *p, double T[3], double omega[3], int *evals)
@@ -565,23 +552,10 @@ fm_status fm__ml2_refine_step(fm_plan *p, cl_mem wts, int solve_omega, double c2
     ml2w_ctx c = {p, wts, phases ? coarse_step : 1, solve_omega, c2, s2};
     fm_status s;
     *conv = 0;
-    const int it = p->options.max_iterations;
-    /* the plain objective by Gauss-Newton, the noise-corrected one (c2 > 0,
-     * whose residuals the Jacobian pass does not model) by Newton */
-    int fallback = c2 != 0;
-    if (c.step > 1 && !fallback &&
-        (s = ml2_gauss_newton(p, wts, solve_omega, c.step, it, T, E, evals, conv, &fallback)) !=
-            FM_OK)
-        return s;
-    if (c.step > 1 && fallback &&
-        (s = fm__sphere_newton(ml2w_fn, &c, T, it, E, evals, conv)) != FM_OK)
+    if (c.step > 1 && (s = ml2_phase(&c, T, E, evals, conv)) != FM_OK)
         return s;
     if (phases == 2 && c.step > 1)
         return FM_OK; /* coarse only: E is that of every n-th row */
     c.step = 1;
-    fallback = c2 != 0;
-    if (!fallback &&
-        (s = ml2_gauss_newton(p, wts, solve_omega, 1, it, T, E, evals, conv, &fallback)) != FM_OK)
-        return s;
-    return fallback ? fm__sphere_newton(ml2w_fn, &c, T, it, E, evals, conv) : FM_OK;
+    return ml2_phase(&c, T, E, evals, conv);
 }
