@@ -257,10 +257,9 @@ static double adaptive_c(const fm_plan *p, double scale)
 static fm_status m_estimator_factor(fm_plan *p, double *f, int *bounded)
 {
     const size_t npix = (size_t)p->width * p->height;
-    cl_int err = clEnqueueReadBuffer(p->queue, p->wts, CL_TRUE, 0, npix * sizeof(float),
-                                     p->sample, 0, NULL, NULL);
-    if (err != CL_SUCCESS)
-        return fm__fail_cl(err, "reading the weights");
+    fm_status s = fm__read_weights(p, p->sample);
+    if (s != FM_OK)
+        return s;
     double sw = 0, sd = 0;
     for (size_t i = 0; i < npix; ++i) {
         const double wi = p->sample[i];
@@ -460,16 +459,10 @@ static fm_status twin_compare(fm_plan *p, fm_model best, const double T1[3],
     const size_t npix = (size_t)p->width * p->height;
     float *a = p->sample, *b = p->sample + npix;
     fm_status s = depth_model_weights(p, FM_MODEL_GENERAL, T2, w2, sigma, cfg, 0);
-    cl_int err = CL_SUCCESS;
     if (s == FM_OK)
-        err = clEnqueueReadBuffer(p->queue, p->wts, CL_TRUE, 0, npix * sizeof(float), a, 0, NULL,
-                                  NULL);
-    if (s == FM_OK && err == CL_SUCCESS &&
-        (s = depth_model_weights(p, best, T1, w1, sigma, cfg, 0)) == FM_OK)
-        err = clEnqueueReadBuffer(p->queue, p->wts, CL_TRUE, 0, npix * sizeof(float), b, 0, NULL,
-                                  NULL);
-    if (err != CL_SUCCESS)
-        return fm__fail_cl(err, "reading the weights");
+        s = fm__read_weights(p, a);
+    if (s == FM_OK && (s = depth_model_weights(p, best, T1, w1, sigma, cfg, 0)) == FM_OK)
+        s = fm__read_weights(p, b);
     if (s != FM_OK || (s = model_residuals(p, best, T1, w1)) != FM_OK)
         return s;
     const double is2 = 1.0 / (sigma * sigma);
@@ -1240,12 +1233,8 @@ static fm_status run(fm_plan *p, const fm_moments *m, fm_motion *out, float *wei
     out->n_alternatives = nalt;
     if (ambiguous)
         out->flags |= FM_FLAG_AMBIGUOUS;
-    if (weights_out) {
-        cl_int err = clEnqueueReadBuffer(p->queue, p->wts, CL_TRUE, 0, npix * sizeof(float),
-                                         weights_out, 0, NULL, NULL);
-        if (err != CL_SUCCESS)
-            return fm__fail_cl(err, "reading the weights");
-    }
+    if (weights_out && (s = fm__read_weights(p, weights_out)) != FM_OK)
+        return s;
     /* 6. the covariance: the sandwich of the chosen model's ML_2 objective
      * (rotation: the 2-D residual of [BH] eq. 63) with the final Tukey
      * weights and the residual-correlation inflation kappa (covariance.c);

@@ -252,10 +252,7 @@ fm_status fm_plan_estimate_robust(fm_plan *p, fm_method method, const float *flo
          * rejected; the loss's own IRLS runs on the others from the Tukey
          * solution (Huber alone drifts back towards least squares when a
          * large region moves on its own; Cauchy's weights never reach 0) */
-        cl_int err = clEnqueueReadBuffer(p->queue, p->wts, CL_TRUE, 0, npix * sizeof(float),
-                                         p->sample, 0, NULL, NULL);
-        if (err != CL_SUCCESS)
-            s = fm__fail_cl(err, "reading the robust weights");
+        s = fm__read_weights(p, p->sample);
         for (size_t i = 0; s == FM_OK && i < npix; ++i)
             p->inliers[i] = p->sample[i] > 0.f && (!mask || mask[i]);
         fm__plan_unbind(p);
@@ -265,12 +262,8 @@ fm_status fm_plan_estimate_robust(fm_plan *p, fm_method method, const float *flo
             s = fm__robust_fit(p, NULL, &all, model, loss, 1, 30, 1.4e-7, &fit);
     }
     float *wbuf = weights_out ? weights_out : p->sample;
-    if (s == FM_OK) {
-        cl_int err = clEnqueueReadBuffer(p->queue, p->wts, CL_TRUE, 0, npix * sizeof(float),
-                                         wbuf, 0, NULL, NULL);
-        if (err != CL_SUCCESS)
-            s = fm__fail_cl(err, "reading the robust weights");
-    }
+    if (s == FM_OK)
+        s = fm__read_weights(p, wbuf);
     /* the methods whose robust estimate is the IRLS solution itself (the
      * table's FM_ROBUST_IRLS_DIRECT), finished per model; the others re-run
      * on the inliers or reweight their constraints */

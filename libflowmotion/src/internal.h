@@ -243,6 +243,8 @@ double fm__robust_scale(fm_plan *plan, int mode, size_t *nvalid);
 void fm__set_scale_floor(fm_plan *plan, const fm_moments *m);
 /* weights of p->res into p->wts: loss FM_ROBUST_* or FM_LOSS_HARD, cs = c sigma */
 fm_status fm__weights(fm_plan *plan, int loss, double cs);
+/* p->wts into dst (width x height floats) */
+fm_status fm__read_weights(fm_plan *plan, float *dst);
 /* every sum of the bound field weighted by p->wts */
 fm_status fm__weighted_moments(fm_plan *plan, fm_moments *out);
 /* tile moments of the bound field for the least-median starts */

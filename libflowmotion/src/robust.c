@@ -65,6 +65,14 @@ fm_status fm__weights(fm_plan *p, int loss, double cs)
     return fm__pass_weights(p, p->res, loss, cs, p->wts);
 }
 
+fm_status fm__read_weights(fm_plan *p, float *dst)
+{
+    const size_t npix = (size_t)p->width * p->height;
+    const cl_int err = clEnqueueReadBuffer(p->queue, p->wts, CL_TRUE, 0, npix * sizeof(float),
+                                           dst, 0, NULL, NULL);
+    return err == CL_SUCCESS ? FM_OK : fm__fail_cl(err, "reading the robust weights");
+}
+
 /* The residual scale sigma (per flow component, normalised units) from the
  * residuals in p->res_host: 1.4826 * median |r| (the MAD about zero) for the
  * 1-D residual across A T; for the length of the 2-D residual (mode
@@ -405,12 +413,8 @@ fm_status fm__robust_reselect(fm_plan *p, const float *flow, const uint8_t *mask
             scale = 1e-12;
         s = fm__weights(p, loss, fm__loss_constant(loss) * scale);
     }
-    if (s == FM_OK) {
-        const cl_int err = clEnqueueReadBuffer(p->queue, p->wts, CL_TRUE, 0, npix * sizeof(float),
-                                               wbuf, 0, NULL, NULL);
-        if (err != CL_SUCCESS)
-            s = fm__fail_cl(err, "reading the robust weights");
-    }
+    if (s == FM_OK)
+        s = fm__read_weights(p, wbuf);
     for (size_t i = 0; s == FM_OK && i < npix; ++i)
         inliers[i] = wbuf[i] >= 0.5f && (!mask || mask[i]);
     fm__plan_unbind(p);
