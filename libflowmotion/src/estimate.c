@@ -300,26 +300,27 @@ fm_status fm_plan_estimate_robust(fm_plan *p, fm_method method, const float *flo
         fm__plan_unbind(p);
         /* subspace methods reweight their constraint vectors from T
          * (subspace.c); the others run on the inliers */
-        if (mi->needs & FM_NEEDS_CONSTRAINTS)
+        if (mi->needs & FM_NEEDS_CONSTRAINTS) {
             s = fm__subspace_robust(p, method, flow, mask, p->inliers, weights_out, loss, fit.T,
                                     out);
-        else
+        } else if (model != FM_MODEL_GENERAL) {
             s = fm__estimate_field(p, mi, flow, p->inliers, out);
-        /* general motion on the inliers (bh-ml2): the pixels again by its
-         * own residuals and the ML_2 refinement from its T on them, until T
-         * moves by less than 0.02 degrees (at most 4 rounds; robust.c,
-         * fm__robust_reselect), then the estimate on the final pixels */
-        if (s == FM_OK && model == FM_MODEL_GENERAL && !(mi->needs & FM_NEEDS_CONSTRAINTS)) {
-            double T[3] = {out->T[0], out->T[1], out->T[2]};
-            double w[3] = {out->omega[0], out->omega[1], out->omega[2]};
-            int evals = out->iterations;
-            for (int round = 0; s == FM_OK && round < 4; ++round) {
+        } else {
+            /* general motion (bh-ml2): ML_2 from the IRLS's T on its inliers
+             * (every n-th row, fm__ml2_from), then the pixels again by its own
+             * residuals (robust.c, fm__robust_reselect) and ML_2 again, until
+             * T moves by less than 0.02 degrees (at most 4 reselections);
+             * the estimate itself on the final pixels */
+            double T[3] = {fit.T[0], fit.T[1], fit.T[2]};
+            double w[3] = {fit.omega[0], fit.omega[1], fit.omega[2]};
+            int evals = 0;
+            for (int round = 0; s == FM_OK && round < 5; ++round) {
                 const double T0[3] = {T[0], T[1], T[2]};
-                if ((s = fm__robust_reselect(p, flow, mask, loss, T, w, p->inliers, wbuf)) !=
-                        FM_OK ||
-                    (s = fm__plan_bind(p, flow, p->inliers)) != FM_OK)
+                if (round > 0 &&
+                    (s = fm__robust_reselect(p, flow, mask, loss, T, w, p->inliers, wbuf)) != FM_OK)
                     break;
-                s = fm__ml2_from(p, T, w, &evals);
+                if ((s = fm__plan_bind(p, flow, p->inliers)) == FM_OK)
+                    s = fm__ml2_from(p, T, w, &evals);
                 fm__plan_unbind(p);
                 const double c = fabs(T0[0] * T[0] + T0[1] * T[1] + T0[2] * T[2]);
                 if (c > cos(0.02 * 3.14159265358979323846 / 180))
