@@ -236,12 +236,25 @@ def reference_mlab_bias(flow, cam, T, H, sigma, mask=None, weights=None):
 
 
 def assert_cov_close(C, R, rtol):
-    """Elementwise, relative to sqrt(R_ii R_jj) (correlation scale)."""
+    """Elementwise, relative to sqrt(R_ii R_jj) (correlation scale); rtol a
+    number or a 5 x 5 array of per-entry bounds."""
     d = np.sqrt(np.maximum(np.diag(R), 0))
     scale = np.outer(d, d)
     on = scale > 0
     assert np.all(C[~on] == 0)
-    np.testing.assert_array_less(np.abs(C - R)[on] / scale[on], rtol)
+    rtol = np.broadcast_to(np.asarray(rtol, float), C.shape)
+    np.testing.assert_array_less(np.abs(C - R)[on] / scale[on], rtol[on])
+
+
+def mlab_bias_tol():
+    """Bounds for a covariance whose T block carries b b^T (bh-general): 1e-7
+    there (b's Q comes from the moments pass, whose geometric sums carry
+    float32 partial sums: 3e-8 measured at 403 x 341), 1e-9 elsewhere, as for
+    every other covariance (the Omega block and the T-Omega terms do not
+    hold b)."""
+    tol = np.full((5, 5), 1e-9)
+    tol[:2, :2] = 1e-7
+    return tol
 
 
 # ---- scenes ------------------------------------------------------------------
@@ -302,10 +315,8 @@ def test_general_motion_covariance_matches_reference(ctx, rng, cam_i, method, ob
     e1, e2 = tangent(m.T)
     np.testing.assert_allclose(m.tangent, np.stack([e1, e2], 1), rtol=0, atol=1e-15)
     assert m.kappa == pytest.approx(kappa, rel=1e-9)
-    # bh-general's bias term takes Q from the moments pass, whose geometric
-    # sums carry float32 partial sums (3e-8 measured at 403 x 341): 1e-7
-    tol = 1e-7 if method == "bh-general" else 1e-9
-    assert_cov_close(m.cov, C, tol)
+    tol = 1e-7 if method == "bh-general" else 1e-9  # see mlab_bias_tol
+    assert_cov_close(m.cov, C, mlab_bias_tol() if method == "bh-general" else 1e-9)
     assert m.sigma_px == pytest.approx(sigma, rel=1e-9)
     assert m.T_sigma_deg == pytest.approx(math.degrees(math.sqrt(C[0, 0] + C[1, 1])), rel=tol)
     # the noise estimate is the noise (0.3 px per component)
@@ -372,7 +383,7 @@ def test_robust_covariance_uses_the_weights(ctx, rng):
     b = reference_mlab_bias(flow, cam, m.T, H, sigma, weights=m.weights)
     C[:2, :2] += np.outer(b, b)  # the cone of the mean squared error
     assert m.kappa == pytest.approx(kappa, rel=1e-9)
-    assert_cov_close(m.cov, C, 1e-7)  # Q from the weighted moments (float32 partial sums)
+    assert_cov_close(m.cov, C, mlab_bias_tol())  # Q from the weighted moments
     assert m.sigma_px == pytest.approx(sigma, rel=1e-9)
 
 
