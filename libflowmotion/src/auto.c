@@ -65,7 +65,6 @@
 #include <float.h>
 #include <lapacke.h>
 #include <math.h>
-#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -159,6 +158,7 @@ typedef struct {
     int noise_corr;   /* noise-corrected weighted ML_2 */
     int mse_choice;   /* ML_2 or ML_ab by the predicted MSE (mlab_choice) */
     int mse_raw;      /* mlab_choice: |b|^2 without the noise correction */
+    int set_choice;   /* Tukey's or a hard final set by the predicted MSE */
 } auto_cfg;
 
 /* The defaults: the final inlier set keeps the pixels of positive depth
@@ -169,7 +169,8 @@ typedef struct {
  * developer's build; the library as shipped reads no environment variable
  * that changes a result), through FM_AUTO_EXPERIMENT: "fixed" (c = 4.685,
  * every pixel), "c3", "c4685", "hard", "nc", "ml2only" (no ML_ab candidate),
- * "mseraw" (|b|^2 uncorrected). */
+ * "mseraw" (|b|^2 uncorrected), "tukeyonly" (no final_set_choice), "hardc"
+ * (a hard final set at c sigma). */
 static void auto_config(auto_cfg *c)
 {
     c->final_sel = 0;
@@ -179,6 +180,7 @@ static void auto_config(auto_cfg *c)
     c->noise_corr = 0;
     c->mse_choice = 1;
     c->mse_raw = 0;
+    c->set_choice = 1;
 #ifdef FM_AUTO_EXPERIMENTS
     const char *e = getenv("FM_AUTO_EXPERIMENT");
     if (!e)
@@ -187,7 +189,9 @@ static void auto_config(auto_cfg *c)
         c->c_adaptive = 0;
         c->depth_pos = 0;
     }
-    if (strstr(e, "hard"))
+    if (strstr(e, "hardc"))
+        c->final_sel = 2;
+    else if (strstr(e, "hard"))
         c->final_sel = 1;
     if (strstr(e, "c3")) {
         c->c_final = 3.0;
@@ -203,6 +207,8 @@ static void auto_config(auto_cfg *c)
         c->mse_choice = 0;
     if (strstr(e, "mseraw"))
         c->mse_raw = 1;
+    if (strstr(e, "tukeyonly"))
+        c->set_choice = 0;
 #endif
 }
 
@@ -313,6 +319,8 @@ static fm_status depth_model_weights(fm_plan *p, fm_model model, const double T[
     if (final && cfg->final_sel == 1)
         /* Tukey weight >= 0.5 <=> |r| < sqrt(1 - sqrt(1/2)) c sigma */
         return fm__weights(p, FM_LOSS_HARD, 0.5411961001461970 * c * sigma);
+    if (final && cfg->final_sel == 2)
+        return fm__weights(p, FM_LOSS_HARD, c * sigma);
     return fm__weights(p, FM_ROBUST_TUKEY, c * sigma);
 }
 
@@ -629,6 +637,138 @@ static fm_status refine_depth_model(fm_plan *p, fm_model model, double T[3], dou
             break;
     }
     return s;
+}
+
+/* The final inlier set: Tukey's weights or a hard one, by the predicted
+ * mean squared error of T.
+ *
+ * Tukey's weights are the efficient choice on heavy-tailed residuals (real,
+ * Horn-Schunck flow: its errors are a wide shoulder), but they bias the
+ * ML_2 estimate when the flow noise is not isotropic. With a depth per pixel
+ * the ML_2 residual is the flow across A T, e = n . p, and its T derivative
+ * is the flow along it (signal s plus noise b = n . d) times the turn of the
+ * direction d: the estimating equation sum w(e) e (s + b) dphi/dt has the
+ * noise term E[w(e) e b], zero for plain least squares (e and b are
+ * uncorrelated) and for Gaussian noise (independent), but not for
+ * independent Laplace errors in u and v, whose across and along parts are
+ * uncorrelated yet dependent: E[w(e) e b] / E[w(e) e^2] ~ 0.09 sin(4 theta)
+ * for Tukey at c = 4.685 and 0.15 at c = 3 (theta the angle of A T to the
+ * pixel axes; numerically, 4e6 draws), 0.02 for a hard 0/1 set at 4.685
+ * sigma, whose weight is constant over the bulk. Measured (500 trials, 64
+ * px, FOV 30, T 30 deg off the axis, 5% Laplace noise): Tukey weights 0.29
+ * deg mean offset, rms error 1.46 x the reported T_sigma, 84.4% in the 95%
+ * cone; the hard set 93.0% at ratio 1.08. On Yosemite the hard set doubles
+ * T_sigma (its shoulder pixels at full weight). Neither wins everywhere, so
+ * both are fitted and compared as auto compares ML_2 with ML_ab: with d the
+ * Tukey fit's offset from the hard one and V the covariance of d (both
+ * linear in the same noise: fm__covariance_difference), E|d|^2 = |bias|^2 +
+ * tr V, so
+ *   MSE_tukey = tr C_tukey + max(|d|^2 - tr V, 0),  MSE_hard = tr C_hard
+ * (the hard set's own bias, 0.02 of the above, neglected); the smaller wins.
+ * When Tukey's does, d d^T is added to its T block (bias3: d as a 3-vector;
+ * its projection b onto the reported tangent plane adds b b^T). That is
+ * E[d d^T] = bias bias^T + V, conservative by V, and needed: the choice keeps
+ * Tukey's fit where d is small, where the unbiased estimate |d|^2 - tr V of
+ * the bias is zero and the bias is not (measured, the scene above, 300
+ * trials: the choice with no bias term 90.5%, with d d^T 92.7% at ratio
+ * 1.09; on Yosemite Tukey's fit is kept on all 14 pairs, |d| 0.1-0.75 deg
+ * against sqrt(tr V) 0.5-1.2 and T_sigma_hard 0.63-1.28).
+ * On entry p->wts holds the Tukey fit's weights and T, w, E, wsum, conv its
+ * result; on return they hold the chosen fit's (*hard = 1: the hard set).
+ * Uses both halves of p->sample. */
+static fm_status final_set_choice(fm_plan *p, fm_model best, const auto_cfg *cfg, double sigma,
+                                  double c2, double s2, double T[3], double w[3], double *E,
+                                  double *wsum, int *evals, int *conv, int *hard,
+                                  double bias3[3])
+{
+    *hard = 0;
+    memset(bias3, 0, 3 * sizeof(double));
+    const size_t npix = (size_t)p->width * p->height;
+    const fm_objective obj = model_objective(best);
+    const int trans = best == FM_MODEL_TRANSLATION, solve = best == FM_MODEL_GENERAL;
+    const double zero[3] = {0, 0, 0};
+    float *wt = p->sample + npix;
+    /* the Tukey fit: its covariance and M-estimator factor */
+    fm_motion tm;
+    memset(&tm, 0, sizeof tm);
+    memcpy(tm.T, T, 3 * sizeof(double));
+    memcpy(tm.omega, solve ? w : zero, sizeof zero);
+    double ft;
+    int bounded;
+    fm_status s = fm__covariance(p, obj, p->wts, &tm);
+    if (s == FM_OK)
+        s = m_estimator_factor(p, &ft, &bounded);
+    if (s != FM_OK || bounded || !(tm.T_sigma_deg < 90))
+        return s;
+    memcpy(wt, p->sample, npix * sizeof(float));
+    /* the hard set at 4.685 sigma, refined from the Tukey fit */
+    auto_cfg ch = *cfg;
+    ch.final_sel = 2;
+    ch.c_final = fm__loss_constant(FM_ROBUST_TUKEY);
+    double Th[3] = {T[0], T[1], T[2]}, wh[3] = {w[0], w[1], w[2]}, Eh = 0, wsh = 0;
+    int cvh = 0;
+    s = refine_depth_model(p, best, Th, wh, sigma, &ch, 1, 2, c2, s2, &Eh, &wsh, evals, &cvh);
+    fm_motion hm;
+    memset(&hm, 0, sizeof hm);
+    memcpy(hm.T, Th, sizeof Th);
+    memcpy(hm.omega, solve ? wh : zero, sizeof zero);
+    if (s == FM_OK)
+        s = fm__covariance(p, obj, p->wts, &hm);
+    /* the covariance of the difference, at the hard fit */
+    fm_jac_sums ja, jb, jx;
+    double kappa = 1, V[4];
+    int ok = 0;
+    if (s == FM_OK && hm.T_sigma_deg < 90 &&
+        (s = fm__jacobian_sums(p, obj, Th, hm.omega, p->wts, &jb, &kappa)) == FM_OK &&
+        (s = fm__read_weights(p, p->sample)) == FM_OK &&
+        (s = fm__write_weights(p, p->res, wt)) == FM_OK &&
+        (s = fm__jacobian_sums(p, obj, Th, hm.omega, p->res, &ja, NULL)) == FM_OK) {
+        for (size_t i = 0; i < npix; ++i) {
+            const float a = wt[i], b = p->sample[i];
+            p->sample[i] = a > 0 && b > 0 ? sqrtf(a * b) : 0.f;
+        }
+        if ((s = fm__write_weights(p, p->res, p->sample)) == FM_OK &&
+            (s = fm__jacobian_sums(p, obj, Th, hm.omega, p->res, &jx, NULL)) == FM_OK)
+            ok = fm__covariance_difference(&ja, 1 / sqrt(ft), &jb, 1.0, &jx, kappa, trans, V);
+    }
+    if (s != FM_OK && s != FM_ERR_DEGENERATE)
+        return s;
+    double mse_t = HUGE_VAL, mse_h = HUGE_VAL, d[2] = {0, 0}, excess = 0;
+    if (s == FM_OK && ok) {
+        /* d: the Tukey fit's T in the hard fit's tangent plane (gnomonic) */
+        double e1[3], e2[3];
+        fm__tangent_basis(Th, e1, e2);
+        double c = Th[0] * T[0] + Th[1] * T[1] + Th[2] * T[2];
+        const double sg = c < 0 ? -1 : 1;
+        c = fabs(c);
+        if (c > 0.5) {
+            d[0] = sg * (e1[0] * T[0] + e1[1] * T[1] + e1[2] * T[2]) / c;
+            d[1] = sg * (e2[0] * T[0] + e2[1] * T[1] + e2[2] * T[2]) / c;
+            excess = fmax(d[0] * d[0] + d[1] * d[1] - (V[0] + V[3]), 0.0);
+            mse_t = ft * (tm.cov[0] + tm.cov[6]) + excess;
+            mse_h = hm.cov[0] + hm.cov[6];
+        }
+    }
+    if (mse_h < mse_t) {
+        /* the hard set: p->wts already holds it */
+        memcpy(T, Th, sizeof Th);
+        memcpy(w, wh, sizeof wh);
+        *E = Eh;
+        *wsum = wsh;
+        *conv = cvh;
+        *hard = 1;
+        return FM_OK;
+    }
+    /* Tukey's: its weights back, and d d^T in its cone */
+    if ((s = fm__write_weights(p, p->wts, wt)) != FM_OK)
+        return s;
+    if (mse_t < HUGE_VAL) {
+        double e1[3], e2[3];
+        fm__tangent_basis(Th, e1, e2);
+        for (int i = 0; i < 3; ++i)
+            bias3[i] = d[0] * e1[i] + d[1] * e2[i];
+    }
+    return FM_OK;
 }
 
 /* The ML_ab candidate of the final refinement, chosen by the predicted mean
@@ -998,7 +1138,8 @@ static fm_status run(fm_plan *p, const fm_moments *m, fm_motion *out, float *wei
     }
     /* 3. refinement of the chosen model */
     double T[3] = {0, 0, 0}, w[3] = {0, 0, 0}, E = 0, wsum = 0;
-    int conv = 0;
+    int conv = 0, hard_set = 0;
+    double bias3[3] = {0, 0, 0};
     fm_moments mw;
     memset(&mw, 0, sizeof mw);
     alt_entry alts[FM_MAX_ALTERNATIVES];
@@ -1160,6 +1301,10 @@ static fm_status run(fm_plan *p, const fm_moments *m, fm_motion *out, float *wei
                 return s;
             evals += ev3;
             conv = cv3;
+            if (cfg.set_choice && cfg.final_sel == 0 &&
+                (s = final_set_choice(p, best, &cfg, sc, c2, s2, T, w, &E, &wsum, &evals,
+                                      &conv, &hard_set, bias3)) != FM_OK)
+                return s;
         } else if ((s = depth_model_weights(p, best, T, w, sigma, &cfg, 0)) != FM_OK) {
             return s;
         }
@@ -1244,6 +1389,18 @@ static fm_status run(fm_plan *p, const fm_moments *m, fm_motion *out, float *wei
         return s;
     if (best != FM_MODEL_NONE && (s = m_estimator_correction(p, out)) != FM_OK)
         return s;
+    if (!hard_set && (bias3[0] != 0 || bias3[1] != 0 || bias3[2] != 0) &&
+        out->T_sigma_deg < 90) {
+        /* the Tukey set's estimated bias (final_set_choice) in the cone */
+        const double *e = out->tangent;
+        const double b0 = e[0] * bias3[0] + e[1] * bias3[1] + e[2] * bias3[2];
+        const double b1 = e[3] * bias3[0] + e[4] * bias3[1] + e[5] * bias3[2];
+        out->cov[0] += b0 * b0;
+        out->cov[1] += b0 * b1;
+        out->cov[5] += b0 * b1;
+        out->cov[6] += b1 * b1;
+        out->T_sigma_deg = fmin(sqrt(fmax(out->cov[0] + out->cov[6], 0.0)) * 180 / FM_PI, 180.0);
+    }
     /* 7. ML_2 or ML_ab, by the predicted mean squared error of T */
     int mlab = 0;
     if (cfg.mse_choice && (s = mlab_choice(p, best, &mw, sigma, &cfg, out, &mlab)) != FM_OK)

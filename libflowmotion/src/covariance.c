@@ -420,6 +420,46 @@ static fm_status covariance_core(fm_plan *p, fm_objective obj, cl_mem weights, f
     return FM_OK;
 }
 
+/* The covariance of the difference of two M-estimates of one objective on
+ * one field, a with weights w_a and b with w_b (auto.c's choice of its final
+ * inlier set). To first order each is linear in the flow noise, delta_a =
+ * -B_a^-1 sum w_a e J with the bread B_a = h_a H_a (h_a = sum psi' / sum w,
+ * the M-estimator's factor; 1 for a hard inlier set), so
+ *   V = B_a^-1 S_a B_a^-1 + B_b^-1 S_b B_b^-1 - B_a^-1 S_x B_b^-1
+ *       - B_b^-1 S_x B_a^-1,   S_x = sum w_a w_b e^2 J J^T,
+ * the sums taken at one (T, Omega) (ja, jb, and jx from the weights
+ * sqrt(w_a w_b)) and scaled as the covariance, kappa n / (n - p). Writes
+ * V's T block (2 x 2, row-major, T's tangent basis); returns 0 where a bread
+ * is singular. */
+int fm__covariance_difference(const fm_jac_sums *ja, double ha, const fm_jac_sums *jb,
+                              double hb, const fm_jac_sums *jx, double kappa, int translation,
+                              double V[4])
+{
+    const int np = translation ? 2 : 5;
+    double C[25], Ha[25] = {0}, Hb[25] = {0};
+    if (!(ja->n > np && ha > 0 && hb > 0) || !sandwich(ja, IDX_ALL, np, 1.0, C, Ha) ||
+        !sandwich(jb, IDX_ALL, np, 1.0, C, Hb))
+        return 0;
+    for (int i = 0; i < 25; ++i) {
+        Ha[i] /= ha;
+        Hb[i] /= hb;
+    }
+    const double f = kappa * ja->n / (ja->n - np);
+    for (int i = 0; i < 2; ++i)
+        for (int j = 0; j < 2; ++j) {
+            double v = 0;
+            for (int k = 0; k < np; ++k)
+                for (int l = 0; l < np; ++l)
+                    v += Ha[i * 5 + k] * ja->S[k * 5 + l] * Ha[l * 5 + j] +
+                         Hb[i * 5 + k] * jb->S[k * 5 + l] * Hb[l * 5 + j] -
+                         Ha[i * 5 + k] * jx->S[k * 5 + l] * Hb[l * 5 + j] -
+                         Hb[i * 5 + k] * jx->S[k * 5 + l] * Ha[l * 5 + j];
+            V[i * 2 + j] = f * v;
+        }
+    V[1] = V[2] = 0.5 * (V[1] + V[2]);
+    return isfinite(V[0]) && isfinite(V[1]) && isfinite(V[3]);
+}
+
 void fm__covariance_skipped(fm_motion *out)
 {
     for (int i = 0; i < 25; ++i)

@@ -83,7 +83,7 @@ fm_status fm__check_translation(fm_plan *p, cl_mem wts, fm_motion *out)
 
 fm_status fm__finish_with_rotation(fm_plan *p, const fm_moments *m, fm_motion *out)
 {
-    double E, n, w[3];
+    double E = 0, n = 0, w[3] = {0, 0, 0}; /* set when s is FM_OK (for gcc -O3's warning) */
     fm_status s = fm__given_t(p, out->T, 1, &E, w, &n, NULL);
     if (s != FM_OK)
         return s;

@@ -245,6 +245,8 @@ void fm__set_scale_floor(fm_plan *plan, const fm_moments *m);
 fm_status fm__weights(fm_plan *plan, int loss, double cs);
 /* p->wts into dst (width x height floats) */
 fm_status fm__read_weights(fm_plan *plan, float *dst);
+/* host weights src (a float per pixel) into the device buffer dst */
+fm_status fm__write_weights(fm_plan *plan, cl_mem dst, const float *src);
 /* every sum of the bound field weighted by p->wts */
 fm_status fm__weighted_moments(fm_plan *plan, fm_moments *out);
 /* tile moments of the bound field for the least-median starts */
@@ -323,6 +325,13 @@ typedef struct {
 fm_status fm__jacobian_sums(fm_plan *p, fm_objective obj, const double T[3],
                             const double omega[3], cl_mem weights, fm_jac_sums *js,
                             double *kappa);
+/* The T block V (2 x 2) of the covariance of the difference of two
+ * M-estimates of one objective from the sums of three Jacobian passes at
+ * one (T, Omega): weights w_a (bread factor ha), w_b (hb) and sqrt(w_a w_b)
+ * (covariance.c). Returns 0 where a bread is singular. */
+int fm__covariance_difference(const fm_jac_sums *ja, double ha, const fm_jac_sums *jb,
+                              double hb, const fm_jac_sums *jx, double kappa, int translation,
+                              double V[4]);
 /* The first-order noise bias b of an ML_ab estimate (covariance.c), with
  * the terms auto's choice of refinement reuses: Q T, Q e_k, T^T Q T, the
  * Schur complement Hs (2 x 2) and its determinant. */

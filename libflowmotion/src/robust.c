@@ -73,6 +73,14 @@ fm_status fm__read_weights(fm_plan *p, float *dst)
     return err == CL_SUCCESS ? FM_OK : fm__fail_cl(err, "reading the robust weights");
 }
 
+fm_status fm__write_weights(fm_plan *p, cl_mem dst, const float *src)
+{
+    const size_t npix = (size_t)p->width * p->height;
+    const cl_int err = clEnqueueWriteBuffer(p->queue, dst, CL_TRUE, 0, npix * sizeof(float), src,
+                                            0, NULL, NULL);
+    return err == CL_SUCCESS ? FM_OK : fm__fail_cl(err, "writing the robust weights");
+}
+
 /* The residual scale sigma (per flow component, normalised units) from the
  * residuals in p->res_host: 1.4826 * median |r| (the MAD about zero) for the
  * 1-D residual across A T; for the length of the 2-D residual (mode

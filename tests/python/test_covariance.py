@@ -606,12 +606,10 @@ def test_covariance_is_calibrated(ctx, scene):
     for r in rows:
         print(r["method"], fov, ang, kind, rho, r["coverage95"], r["coverage50"])
         assert r["failed"] == 0
-        if r["method"] == "auto" and (fov, ang, kind, rho) == (30, 30, "laplace", 0.05):
-            # the known shortfall (README, bench/results): auto's error there is
-            # 1.3x bh-ml2's and 1.5x its own T_sigma (measured 82% / 31% at
-            # n = 150); bounded so that a regression still fails
-            assert r["coverage95"] >= 0.70 and r["coverage50"] >= 0.2, r
-            continue
+        # auto in scene 1 (FOV 30, 30 deg off, Laplace 5%) held 82% / 31% here with
+        # Tukey's final weights alone, which bias ML_2 for noise that is not
+        # isotropic; auto's choice of its final set (auto.c, final_set_choice)
+        # is what makes it pass
         assert r["coverage95"] >= lo95, r
         assert lo50 <= r["coverage50"] <= hi50, r
         if r["method"] == "subspace-whitened":
