@@ -465,6 +465,78 @@ static fm_status ml2_gauss_newton(fm_plan *p, cl_mem wts, int solve_omega, int r
     return FM_OK;
 }
 
+/* ---- the pixels near the focus of expansion --------------------------------
+ * The ML_2 residual of a pixel is its flow across the direction of A T; where
+ * the translational flow |A T| / Z is not large against the noise sigma, that
+ * direction turns with the noise, and the pixel's terms of the gradient and
+ * of the Gauss-Newton matrix are products of noise components divided by
+ * |A T|^2 (the estimated inverse depth is 1/Z + n_along / |A T|): their
+ * second-order share of the variance of T does not fall with the number of
+ * pixels against the first-order one (a depth per pixel is a nuisance
+ * parameter per pixel), so the first-order sandwich is overconfident and the
+ * estimate itself noisier. Measured with an independent float64 ML_2 (64 px,
+ * FOV 30 deg, T on the axis, Laplace noise 5% of the mean flow, 300 trials):
+ * actual variance 1.23 x the sandwich's and rms error 0.144 deg with every
+ * pixel; leaving out the pixels whose translational flow at the median
+ * inverse depth is below k sigma, k = 2 / 4 / 8 / 12: 0.99 / 0.98 / 1.01 /
+ * 1.04 x, rms 0.127 / 0.123 / 0.126 / 0.136 deg (0.8 / 2.7 / 11 / 25% of the
+ * pixels left out); FOV 60 at 5%: 1.15 -> 1.08 (on the axis), 1.18 -> 0.99
+ * (30 deg off), rms down by 5-10%; at 1% noise nothing changes (0.1% of the
+ * pixels). So bh-ml2 leaves out |A T|^2 < (4 sigma / median(1/Z))^2, a disc
+ * about the focus of expansion of its starting T (fixed during a
+ * minimisation, so that the objective stays smooth in T), then once more
+ * about the refined T. */
+#define FM_FOCUS_K 4.0
+
+/* (4 sigma / median |1/Z|)^2 at (T, Omega): sigma the MAD scale of the ML_2
+ * residual, 1/Z of [EB] eq. 15 (its magnitude: T's sign is not known yet);
+ * 0 when either is not positive (nothing is left out) */
+static fm_status focus_bound(fm_plan *p, const fm_moments *m, const double T[3],
+                             const double omega[3], double *amin2)
+{
+    *amin2 = 0;
+    fm_status s = fm__robust_prepare(p);
+    if (s != FM_OK)
+        return s;
+    fm__set_scale_floor(p, m);
+    if ((s = fm__residuals(p, T, omega, FM_RES_INVERSE_DEPTH)) != FM_OK)
+        return s;
+    const size_t npix = (size_t)p->width * p->height;
+    size_t n = 0;
+    for (size_t i = 0; i < npix; ++i) {
+        const float r = p->res_host[i];
+        if (r == r)
+            p->sample[n++] = fabsf(r);
+    }
+    if (n == 0)
+        return FM_OK;
+    const double med = fm__select_kth(p->sample, n, n / 2);
+    if ((s = fm__residuals(p, T, omega, 0)) != FM_OK)
+        return s;
+    const double sigma = fm__robust_scale(p, 0, NULL);
+    if (med > 0 && sigma > 0 && isfinite(sigma / med))
+        *amin2 = (FM_FOCUS_K * sigma / med) * (FM_FOCUS_K * sigma / med);
+    return FM_OK;
+}
+
+/* 0/1 weights into dst (npix floats): 0 where |A T|^2 < amin2. Returns the
+ * number of pixels left out. */
+static size_t focus_mask(const fm_plan *p, const double T[3], double amin2, float *dst)
+{
+    size_t out = 0;
+    for (int r = 0; r < p->height; ++r) {
+        const double y = (r - p->camera.cy) / p->camera.fy, b = -T[1] + y * T[2];
+        float *d = dst + (size_t)r * p->width;
+        for (int c = 0; c < p->width; ++c) {
+            const double a = -T[0] + (c - p->camera.cx) / p->camera.fx * T[2];
+            const int keep = a * a + b * b >= amin2;
+            d[c] = keep ? 1.f : 0.f;
+            out += !keep;
+        }
+    }
+    return out;
+}
+
 fm_status fm__bh_ml2(fm_plan *p, const fm_moments *m, fm_motion *out)
 {
     /* [BH] 3.3: the ML_ab solution as the starting value of the ML_2
@@ -472,19 +544,70 @@ fm_status fm__bh_ml2(fm_plan *p, const fm_moments *m, fm_motion *out)
     fm_status s = fm__bh_general(p, m, out);
     if (s != FM_OK)
         return s;
-    double T[3] = {out->T[0], out->T[1], out->T[2]}, E;
-    /* the unweighted refinement: every n-th row, then the full field from
-     * there (a step or two: the objectives share their minimum up to the
-     * sampling of the noise) */
+    double T[3] = {out->T[0], out->T[1], out->T[2]}, E, amin2 = 0;
+    /* the pixels near the focus of expansion left out (above): p->wts holds
+     * their 0/1 weights, fw = NULL when none is */
+    if (!(out->flags & FM_FLAG_WEAK_TRANSLATION) &&
+        (s = focus_bound(p, m, T, out->omega, &amin2)) != FM_OK)
+        return s;
+    const size_t npix = (size_t)p->width * p->height;
+    /* a disc over more than a quarter of the image: the translational flow
+     * is weak against the noise nearly everywhere, which is the translation
+     * test's to say (a pure rotation: 1/Z is noise), not the disc's */
+    if (amin2 > 0 && focus_mask(p, T, amin2, p->sample) > npix / 4)
+        amin2 = 0;
+    cl_mem fw = NULL;
+    if (amin2 > 0 && focus_mask(p, T, amin2, p->sample) > 0) {
+        if ((s = fm__write_weights(p, p->wts, p->sample)) != FM_OK)
+            return s;
+        fw = p->wts;
+    }
+    /* the refinement: every n-th row, then the full field from there (a
+     * step or two: the objectives share their minimum up to the sampling of
+     * the noise) */
     int evals = 0, conv = 0;
     out->flags &= ~FM_FLAG_CONVERGED;
-    if ((s = fm__ml2_refine(p, NULL, 1, 0.0, 0.0, 1, T, &E, &evals, &conv)) != FM_OK)
+    if ((s = fm__ml2_refine(p, fw, 1, 0.0, 0.0, 1, T, &E, &evals, &conv)) != FM_OK)
         return s;
+    if (amin2 > 0) {
+        /* the disc about the refined T; the full field again if it moved */
+        float *now = p->sample + npix;
+        size_t left = focus_mask(p, T, amin2, now);
+        if (left > npix / 4) { /* as above */
+            for (size_t i = 0; i < npix; ++i)
+                now[i] = 1.f;
+            left = 0;
+        }
+        int changed = (left > 0) != (fw != NULL);
+        for (size_t i = 0; fw && !changed && i < npix; ++i)
+            changed = now[i] != p->sample[i];
+        if (changed) {
+            fw = NULL;
+            if (left > 0) {
+                if ((s = fm__write_weights(p, p->wts, now)) != FM_OK)
+                    return s;
+                fw = p->wts;
+            }
+            if ((s = fm__ml2_refine(p, fw, 1, 0.0, 0.0, 0, T, &E, &evals, &conv)) != FM_OK)
+                return s;
+        }
+    }
     out->iterations += evals;
     memcpy(out->T, T, sizeof T);
     if (conv)
         out->flags |= FM_FLAG_CONVERGED;
-    return fm__finish_with_rotation(p, m, out);
+    /* Omega by eq. 14 on the same pixels, the depth-sign orientation, the
+     * translation evidence and the covariance of that objective */
+    double w[3] = {0, 0, 0}, n = 0;
+    if ((s = fm__given_t_ex(p, out->T, 1, 1, 0.0, 0.0, 1, fw, &E, w, &n, NULL)) != FM_OK)
+        return s;
+    memcpy(out->omega, w, sizeof w);
+    out->flags |= FM_FLAG_HAS_OMEGA;
+    out->residual = E / fmax(n, 1.0);
+    fm__orient(m, out->T, out);
+    if ((s = fm__check_translation(p, fw, out)) != FM_OK)
+        return s;
+    return fm__report_covariance(p, FM_OBJ_ML2, fw, out);
 }
 
 /* The ML_2 refinement (bh-ml2 unweighted; auto, the pixel check and the

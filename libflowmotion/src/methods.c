@@ -69,7 +69,7 @@ static const fm_method_info table[] = {
     /* [BH] section 5: general motion from the moments (eq. 72-75) */
     {FM_METHOD_BH_GENERAL, "bh-general", GE, FULL | BATCH | IRLS, solve_general, FM_OBJ_MLAB},
     /* [BH] ML_2 (eq. 17) from the bh-general start: given-T passes */
-    {FM_METHOD_BH_ML2, "bh-ml2", GE, FULL, solve_ml2, FM_OBJ_ML2},
+    {FM_METHOD_BH_ML2, "bh-ml2", GE, FULL, solve_ml2, NOCOV}, /* its own (general.c) */
     /* [BH] section 3.3's variants with W or (U, V) fixed */
     {FM_METHOD_BH_TRANSLATION_WZ, "bh-translation-wz", TR, BATCH, solve_translation_wz,
      FM_OBJ_MLAB_TRANSLATION},

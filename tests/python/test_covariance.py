@@ -216,6 +216,28 @@ def reference_cov(flow, cam, T, omega, obj, mask=None, weights=None, with_h=Fals
     return C, sigma, kappa
 
 
+def focus_weights(flow, cam, start, T, mask=None):
+    """bh-ml2's pixels (general.c, focus_bound): 0 where |A T|^2 < (4 sigma /
+    median |1/Z|)^2, sigma = 1.4826 median |e| of its residual across A T and
+    1/Z = (A T) . (u - B Omega) / |A T|^2 ([EB] eq. 15), both at the starting
+    estimate ``start`` (bh-general's)."""
+    x, y, ok, u, v, Bu, Bv = pixel_terms(flow, cam, mask)
+    T0, om = np.asarray(start.T, float), np.asarray(start.omega, float)
+    ax, ay = -T0[0] + x * T0[2], -T0[1] + y * T0[2]
+    rx, ry = u - Bu @ om, v - Bv @ om
+    n2 = ax * ax + ay * ay
+    use = ok & (n2 >= 1e-12)
+    rho = np.abs((ax * rx + ay * ry) / np.where(use, n2, 1))[use]
+    e = np.abs((ax * ry - ay * rx) / np.sqrt(np.where(use, n2, 1)))[use]
+    # the medians as the library takes them: the element of rank n // 2
+    med = np.partition(rho, rho.size // 2)[rho.size // 2]
+    sigma = 1.4826 * np.partition(e, e.size // 2)[e.size // 2]
+    amin2 = (4 * sigma / med) ** 2
+    T = np.asarray(T, float)
+    bx, by = -T[0] + x * T[2], -T[1] + y * T[2]
+    return (bx * bx + by * by >= amin2).astype(np.float64)
+
+
 def reference_mlab_bias(flow, cam, T, H, sigma, mask=None, weights=None):
     """The first-order noise bias of an ML_ab estimate in T's tangent basis:
     E[sum e^2] = E_clean + s^2 T^T Q T (Q = sum A^T A over the valid pixels,
@@ -308,7 +330,13 @@ def test_general_motion_covariance_matches_reference(ctx, rng, cam_i, method, ob
     mask[10:14, 20:30] = 0
     with ctx.plan(w, h, cam) as plan:
         m = plan.estimate(flow, method=method, mask=mask)
-    C, sigma, kappa, H = reference_cov(flow, cam, m.T, m.omega, obj, mask, with_h=True)
+        start = plan.estimate(flow, method="bh-general", mask=mask)
+    # bh-ml2 leaves out the pixels near the focus of expansion (general.c)
+    fw = focus_weights(flow, cam, start, m.T, mask) if method == "bh-ml2" else None
+    if fw is not None:
+        assert 0 < (fw == 0).sum() < 0.05 * fw.size  # some pixels, not many
+    C, sigma, kappa, H = reference_cov(flow, cam, m.T, m.omega, obj, mask, weights=fw,
+                                       with_h=True)
     if method == "bh-general":  # the cone of the mean squared error (covariance.c)
         b = reference_mlab_bias(flow, cam, m.T, H, sigma, mask)
         C[:2, :2] += np.outer(b, b)
@@ -403,14 +431,18 @@ def test_kappa_of_correlated_residuals(ctx, rng):
     with ctx.plan(w, h, cam) as plan:
         mw = plan.estimate((clean + white).astype(np.float32), method="bh-ml2")
         ms = plan.estimate((clean + smooth).astype(np.float32), method="bh-ml2")
+        starts = [plan.estimate(f.astype(np.float32), method="bh-general")
+                  for f in (clean + white, clean + smooth)]
     assert 1 <= mw.kappa < 1.2
     # smoothing white noise by a Gaussian of sd 3 px gives a Gaussian
     # correlation of sd 3 sqrt(2): summed over all lags sqrt(2 pi) 3 sqrt(2) =
     # 10.6 per axis, kappa ~ 113 (the trapezoid over the sparse lags and the
     # window overestimate it somewhat)
     assert 80 < ms.kappa < 200
-    for m, f in ((mw, clean + white), (ms, clean + smooth)):
-        _, _, kappa = reference_cov(f.astype(np.float32), cam, m.T, m.omega, "ml2")
+    for m, f, st in ((mw, clean + white, starts[0]), (ms, clean + smooth, starts[1])):
+        f = f.astype(np.float32)
+        _, _, kappa = reference_cov(f, cam, m.T, m.omega, "ml2",
+                                    weights=focus_weights(f, cam, st, m.T))
         # the lag sums are float32 products summed 64 to a lane before the fold
         # into double: relative error below 64 FLT_EPSILON ~ 8e-6
         assert m.kappa == pytest.approx(kappa, rel=1e-5)
@@ -706,7 +738,7 @@ def test_covariance_option_off_skips_it_and_changes_nothing_else(ctx, rng):
 def test_ml2_estimate_is_the_objective_minimum(ctx):
     """bh-ml2 at 640 x 480 (the bench's scene, 0.1 px noise): at the returned
     (T, Omega) the float64 reference gradient of the ML_2 objective ([BH]
-    eq. 17, every pixel) vanishes, i.e. the Gauss-Newton step it implies is
+    eq. 17, its pixels) vanishes, i.e. the Gauss-Newton step it implies is
     below 1e-8 rad. Newton with derivatives by central differences stalled
     at the rounding of E there (measured 3.6e-8 rad from the minimum); the
     Gauss-Newton iteration's gradient is the pass's own, in double
@@ -718,11 +750,13 @@ def test_ml2_estimate_is_the_objective_minimum(ctx):
                        noise=0.1)
     with ctx.plan(w, h, cam) as plan:
         m = plan.estimate(flow, method="bh-ml2")
+        start = plan.estimate(flow, method="bh-general")
     assert m.converged
     x, y, ok, u, v, Bu, Bv = pixel_terms(flow, cam)
     T = np.asarray(m.T, float)
     ax, ay = -T[0] + x * T[2], -T[1] + y * T[2]
-    ok &= ax * ax + ay * ay > 1e-12
+    # every pixel but those at the focus of expansion that bh-ml2 leaves out
+    ok &= (ax * ax + ay * ay > 1e-12) & (focus_weights(flow, cam, start, T) > 0)
     J = jacobian(flow, cam, T, m.omega, "ml2")[ok]
     rx, ry = u - Bu @ np.asarray(m.omega), v - Bv @ np.asarray(m.omega)
     e = ((ax * ry - ay * rx) / np.hypot(ax, ay))[ok]
