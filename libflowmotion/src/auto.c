@@ -159,6 +159,8 @@ typedef struct {
     int mse_choice;   /* ML_2 or ML_ab by the predicted MSE (mlab_choice) */
     int mse_raw;      /* mlab_choice: |b|^2 without the noise correction */
     int set_choice;   /* Tukey's or a hard final set by the predicted MSE */
+    int focus;        /* leave out the disc about the focus of expansion */
+    double focus_amin2; /* its bound on |A T|^2 (fm__focus_bound), 0: none */
 } auto_cfg;
 
 /* The defaults: the final inlier set keeps the pixels of positive depth
@@ -170,7 +172,8 @@ typedef struct {
  * that changes a result), through FM_AUTO_EXPERIMENT: "fixed" (c = 4.685,
  * every pixel), "c3", "c4685", "hard", "nc", "ml2only" (no ML_ab candidate),
  * "mseraw" (|b|^2 uncorrected), "tukeyonly" (no final_set_choice), "hardc"
- * (a hard final set at c sigma). */
+ * (a hard final set at c sigma), "nofocus" (every pixel near the focus of
+ * expansion kept). */
 static void auto_config(auto_cfg *c)
 {
     c->final_sel = 0;
@@ -181,6 +184,8 @@ static void auto_config(auto_cfg *c)
     c->mse_choice = 1;
     c->mse_raw = 0;
     c->set_choice = 1;
+    c->focus = 1;
+    c->focus_amin2 = 0;
 #ifdef FM_AUTO_EXPERIMENTS
     const char *e = getenv("FM_AUTO_EXPERIMENT");
     if (!e)
@@ -209,6 +214,8 @@ static void auto_config(auto_cfg *c)
         c->mse_raw = 1;
     if (strstr(e, "tukeyonly"))
         c->set_choice = 0;
+    if (strstr(e, "nofocus"))
+        c->focus = 0;
 #endif
 }
 
@@ -315,6 +322,20 @@ static fm_status depth_model_weights(fm_plan *p, fm_model model, const double T[
     fm_status s = fm__residuals(p, T, om, mode);
     if (s != FM_OK)
         return s;
+    /* the disc about the focus of expansion of T left out, as bh-ml2 does
+     * (general.c): its residuals NaN, so weight 0 (FOV 30, on-axis, Laplace
+     * 5%, 500 trials: 92.4 -> 94.6% in the 95% cone, bench/results/README.md);
+     * none past a quarter of the image (the translational flow is then weak
+     * against the noise everywhere) */
+    const size_t npix = (size_t)p->width * p->height;
+    if (cfg->focus_amin2 > 0) {
+        const size_t left = fm__focus_mark(p, T, cfg->focus_amin2, NULL, FM_FOCUS_NAN);
+        if (left > 0 && left <= npix / 4) {
+            fm__focus_mark(p, T, cfg->focus_amin2, p->res_host, FM_FOCUS_NAN);
+            if ((s = fm__write_weights(p, p->res, p->res_host)) != FM_OK)
+                return s;
+        }
+    }
     const double c = final ? cfg->c_final : fm__loss_constant(FM_ROBUST_TUKEY);
     if (final && cfg->final_sel == 1)
         /* Tukey weight >= 0.5 <=> |r| < sqrt(1 - sqrt(1/2)) c sigma */
@@ -1069,6 +1090,12 @@ static fm_status run(fm_plan *p, const fm_moments *m, fm_motion *out, float *wei
             s2 = sigma * sigma;
         }
     }
+    /* the disc about the focus of expansion (fm__focus_bound) at the
+     * general fit, for the noise scale of the robust fits */
+    if (cfg.focus && ev[FM_MODEL_GENERAL].ok &&
+        (s = fm__focus_bound(p, ev[FM_MODEL_GENERAL].fit.T, ev[FM_MODEL_GENERAL].fit.omega,
+                             sigma, &cfg.focus_amin2)) != FM_OK)
+        return s;
     double dscale[4] = {0, 0, 0, 0}; /* robust scale of each refined depth model */
     for (int md = FM_MODEL_TRANSLATION; md <= FM_MODEL_GENERAL; ++md) {
         if (!ev[md].ok)

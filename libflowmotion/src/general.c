@@ -485,12 +485,10 @@ static fm_status ml2_gauss_newton(fm_plan *p, cl_mem wts, int solve_omega, int r
  * pixels). So bh-ml2 leaves out |A T|^2 < (4 sigma / median(1/Z))^2, a disc
  * about the focus of expansion of its starting T (fixed during a
  * minimisation, so that the objective stays smooth in T), then once more
- * about the refined T. */
-#define FM_FOCUS_K 4.0
-
-/* (4 sigma / median |1/Z|)^2 at (T, Omega): sigma the MAD scale of the ML_2
- * residual, 1/Z of [EB] eq. 15 (its magnitude: T's sign is not known yet);
- * 0 when either is not positive (nothing is left out) */
+ * about the refined T. robust.c holds the disc (fm__focus_bound,
+ * fm__focus_mark), auto.c applies it to its weights. */
+/* (4 sigma / median |1/Z|)^2 at (T, Omega) with sigma the MAD scale of the
+ * ML_2 residual there (fm__focus_bound, robust.c) */
 static fm_status focus_bound(fm_plan *p, const fm_moments *m, const double T[3],
                              const double omega[3], double *amin2)
 {
@@ -499,42 +497,9 @@ static fm_status focus_bound(fm_plan *p, const fm_moments *m, const double T[3],
     if (s != FM_OK)
         return s;
     fm__set_scale_floor(p, m);
-    if ((s = fm__residuals(p, T, omega, FM_RES_INVERSE_DEPTH)) != FM_OK)
-        return s;
-    const size_t npix = (size_t)p->width * p->height;
-    size_t n = 0;
-    for (size_t i = 0; i < npix; ++i) {
-        const float r = p->res_host[i];
-        if (r == r)
-            p->sample[n++] = fabsf(r);
-    }
-    if (n == 0)
-        return FM_OK;
-    const double med = fm__select_kth(p->sample, n, n / 2);
     if ((s = fm__residuals(p, T, omega, 0)) != FM_OK)
         return s;
-    const double sigma = fm__robust_scale(p, 0, NULL);
-    if (med > 0 && sigma > 0 && isfinite(sigma / med))
-        *amin2 = (FM_FOCUS_K * sigma / med) * (FM_FOCUS_K * sigma / med);
-    return FM_OK;
-}
-
-/* 0/1 weights into dst (npix floats): 0 where |A T|^2 < amin2. Returns the
- * number of pixels left out. */
-static size_t focus_mask(const fm_plan *p, const double T[3], double amin2, float *dst)
-{
-    size_t out = 0;
-    for (int r = 0; r < p->height; ++r) {
-        const double y = (r - p->camera.cy) / p->camera.fy, b = -T[1] + y * T[2];
-        float *d = dst + (size_t)r * p->width;
-        for (int c = 0; c < p->width; ++c) {
-            const double a = -T[0] + (c - p->camera.cx) / p->camera.fx * T[2];
-            const int keep = a * a + b * b >= amin2;
-            d[c] = keep ? 1.f : 0.f;
-            out += !keep;
-        }
-    }
-    return out;
+    return fm__focus_bound(p, T, omega, fm__robust_scale(p, 0, NULL), amin2);
 }
 
 fm_status fm__bh_ml2(fm_plan *p, const fm_moments *m, fm_motion *out)
@@ -554,10 +519,10 @@ fm_status fm__bh_ml2(fm_plan *p, const fm_moments *m, fm_motion *out)
     /* a disc over more than a quarter of the image: the translational flow
      * is weak against the noise nearly everywhere, which is the translation
      * test's to say (a pure rotation: 1/Z is noise), not the disc's */
-    if (amin2 > 0 && focus_mask(p, T, amin2, p->sample) > npix / 4)
+    if (amin2 > 0 && fm__focus_mark(p, T, amin2, p->sample, FM_FOCUS_WEIGHTS) > npix / 4)
         amin2 = 0;
     cl_mem fw = NULL;
-    if (amin2 > 0 && focus_mask(p, T, amin2, p->sample) > 0) {
+    if (amin2 > 0 && fm__focus_mark(p, T, amin2, p->sample, FM_FOCUS_WEIGHTS) > 0) {
         if ((s = fm__write_weights(p, p->wts, p->sample)) != FM_OK)
             return s;
         fw = p->wts;
@@ -572,7 +537,7 @@ fm_status fm__bh_ml2(fm_plan *p, const fm_moments *m, fm_motion *out)
     if (amin2 > 0) {
         /* the disc about the refined T; the full field again if it moved */
         float *now = p->sample + npix;
-        size_t left = focus_mask(p, T, amin2, now);
+        size_t left = fm__focus_mark(p, T, amin2, now, FM_FOCUS_WEIGHTS);
         if (left > npix / 4) { /* as above */
             for (size_t i = 0; i < npix; ++i)
                 now[i] = 1.f;

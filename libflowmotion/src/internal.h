@@ -232,6 +232,16 @@ double fm__loss_constant(fm_robust loss);
 #define FM_RES_INVERSE_DEPTH 4  /* 1/Z of [EB] eq. 15 */
 #define FM_LOSS_HARD 4          /* fm_weights: 1 where |r| < cs, else 0 */
 int fm__residual_mode(fm_model model);
+/* the disc about the focus of expansion left out of the ML_2 fits (bh-ml2,
+ * auto): its bound on |A T|^2 for noise sigma (normalised) at (T, Omega);
+ * the disc at T marked in img (npix floats, or NULL to count only), the
+ * number of its pixels returned */
+#define FM_FOCUS_K 4.0
+fm_status fm__focus_bound(fm_plan *plan, const double T[3], const double omega[3], double sigma,
+                          double *amin2);
+#define FM_FOCUS_WEIGHTS 0 /* img: 0 in the disc, 1 elsewhere */
+#define FM_FOCUS_NAN 1     /* img: NaN in the disc (no residual), the rest as it was */
+size_t fm__focus_mark(const fm_plan *plan, const double T[3], double amin2, float *img, int how);
 /* residuals of (T, Omega) into p->res and p->res_host (NaN: no residual) */
 fm_status fm__residuals(fm_plan *plan, const double T[3], const double omega[3], int mode);
 /* sigma from p->res_host (1.4826 MAD; the Rayleigh median for FM_RES_FLOW),

@@ -81,6 +81,51 @@ fm_status fm__write_weights(fm_plan *p, cl_mem dst, const float *src)
     return err == CL_SUCCESS ? FM_OK : fm__fail_cl(err, "writing the robust weights");
 }
 
+/* The disc about the focus of expansion that the ML_2 fits leave out
+ * (general.c says why): |A T|^2 < amin2 = (FM_FOCUS_K sigma / median |1/Z|)^2,
+ * the translational flow at the median inverse depth ([EB] eq. 15 at (T,
+ * Omega), its magnitude: T's sign need not be known) below FM_FOCUS_K times
+ * the noise sigma (normalised units). amin2 = 0 (nothing left out) when
+ * either is not positive. Uses p->res / p->res_host and p->sample. */
+fm_status fm__focus_bound(fm_plan *p, const double T[3], const double omega[3], double sigma,
+                          double *amin2)
+{
+    *amin2 = 0;
+    fm_status s = fm__residuals(p, T, omega, FM_RES_INVERSE_DEPTH);
+    if (s != FM_OK)
+        return s;
+    const size_t npix = (size_t)p->width * p->height;
+    size_t n = 0;
+    for (size_t i = 0; i < npix; ++i) {
+        const float r = p->res_host[i];
+        if (r == r)
+            p->sample[n++] = fabsf(r);
+    }
+    const double med = n > 0 ? fm__select_kth(p->sample, n, n / 2) : 0;
+    if (med > 0 && sigma > 0 && isfinite(sigma / med))
+        *amin2 = (FM_FOCUS_K * sigma / med) * (FM_FOCUS_K * sigma / med);
+    return FM_OK;
+}
+
+size_t fm__focus_mark(const fm_plan *p, const double T[3], double amin2, float *img, int how)
+{
+    size_t out = 0;
+    for (int r = 0; r < p->height; ++r) {
+        const double y = (r - p->camera.cy) / p->camera.fy, b = -T[1] + y * T[2];
+        float *d = img ? img + (size_t)r * p->width : NULL;
+        for (int c = 0; c < p->width; ++c) {
+            const double a = -T[0] + (c - p->camera.cx) / p->camera.fx * T[2];
+            const int in = a * a + b * b < amin2;
+            out += in;
+            if (d && how == FM_FOCUS_WEIGHTS)
+                d[c] = in ? 0.f : 1.f;
+            else if (d && in)
+                d[c] = NAN;
+        }
+    }
+    return out;
+}
+
 /* The residual scale sigma (per flow component, normalised units) from the
  * residuals in p->res_host: 1.4826 * median |r| (the MAD about zero) for the
  * 1-D residual across A T; for the length of the 2-D residual (mode
