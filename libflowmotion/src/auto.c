@@ -323,10 +323,11 @@ static fm_status depth_model_weights(fm_plan *p, fm_model model, const double T[
     if (s != FM_OK)
         return s;
     /* the disc about the focus of expansion of T left out, as bh-ml2 does
-     * (general.c): its residuals NaN, so weight 0 (FOV 30, on-axis, Laplace
-     * 5%, 500 trials: 92.4 -> 94.6% in the 95% cone, bench/results/README.md);
-     * none past a quarter of the image (the translational flow is then weak
-     * against the noise everywhere) */
+     * (general.c): its residuals NaN, so weight 0 (FOV 60, Gaussian noise
+     * 5%, T on the axis / 30 deg off, 500 trials: 92.8 / 92.4 -> 95.2 /
+     * 95.2% in the 95% cone, bench/results/README.md); none past a quarter
+     * of the image (the translational flow is then weak against the noise
+     * everywhere) */
     const size_t npix = (size_t)p->width * p->height;
     if (cfg->focus_amin2 > 0) {
         const size_t left = fm__focus_mark(p, T, cfg->focus_amin2, NULL, FM_FOCUS_NAN);
