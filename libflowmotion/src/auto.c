@@ -346,28 +346,6 @@ static fm_status depth_model_weights(fm_plan *p, fm_model model, const double T[
     return fm__weights(p, FM_ROBUST_TUKEY, c * sigma);
 }
 
-/* median inverse depth over the pixels with positive depth (for the noise
- * correction's c = sigma / median(1/Z)) */
-static fm_status median_inverse_depth(fm_plan *p, const double T[3], const double w[3],
-                                      double *med)
-{
-    fm_status s = fm__residuals(p, T, w, FM_RES_INVERSE_DEPTH);
-    if (s != FM_OK)
-        return s;
-    const size_t npix = (size_t)p->width * p->height;
-    size_t n = 0;
-    for (size_t i = 0; i < npix; ++i) {
-        const float r = p->res_host[i];
-        if (r == r && r > 0)
-            p->sample[n++] = r;
-    }
-    *med = 0;
-    if (n == 0)
-        return FM_OK;
-    *med = fm__select_kth(p->sample, n, n / 2);
-    return FM_OK;
-}
-
 /* 1.4826 MAD of a depth model's residual across A T at (T, Omega) */
 static fm_status model_scale(fm_plan *p, fm_model model, const double T[3], const double w[3],
                              double *scale)
@@ -1083,8 +1061,8 @@ static fm_status run(fm_plan *p, const fm_moments *m, fm_motion *out, float *wei
     double c2 = 0, s2 = 0;
     if (cfg.noise_corr && ev[FM_MODEL_GENERAL].ok) {
         double med = 0;
-        if ((s = median_inverse_depth(p, ev[FM_MODEL_GENERAL].fit.T,
-                                      ev[FM_MODEL_GENERAL].fit.omega, &med)) != FM_OK)
+        if ((s = fm__median_inverse_depth(p, ev[FM_MODEL_GENERAL].fit.T,
+                                           ev[FM_MODEL_GENERAL].fit.omega, 0, &med)) != FM_OK)
             return s;
         if (med > 0) {
             c2 = (sigma / med) * (sigma / med);

@@ -81,16 +81,13 @@ fm_status fm__write_weights(fm_plan *p, cl_mem dst, const float *src)
     return err == CL_SUCCESS ? FM_OK : fm__fail_cl(err, "writing the robust weights");
 }
 
-/* The disc about the focus of expansion that the ML_2 fits leave out
- * (general.c says why): |A T|^2 < amin2 = (FM_FOCUS_K sigma / median |1/Z|)^2,
- * the translational flow at the median inverse depth ([EB] eq. 15 at (T,
- * Omega), its magnitude: T's sign need not be known) below FM_FOCUS_K times
- * the noise sigma (normalised units). amin2 = 0 (nothing left out) when
- * either is not positive. Uses p->res / p->res_host and p->sample. */
-fm_status fm__focus_bound(fm_plan *p, const double T[3], const double omega[3], double sigma,
-                          double *amin2)
+/* 1/Z of [EB] eq. 15 at (T, Omega) by the residual pass, its median over
+ * the pixels of positive depth (auto's noise-corrected ML_2) or, with
+ * magnitude, of |1/Z| over all (the disc below: T's sign need not be known) */
+fm_status fm__median_inverse_depth(fm_plan *p, const double T[3], const double omega[3],
+                                   int magnitude, double *med)
 {
-    *amin2 = 0;
+    *med = 0;
     fm_status s = fm__residuals(p, T, omega, FM_RES_INVERSE_DEPTH);
     if (s != FM_OK)
         return s;
@@ -98,13 +95,28 @@ fm_status fm__focus_bound(fm_plan *p, const double T[3], const double omega[3], 
     size_t n = 0;
     for (size_t i = 0; i < npix; ++i) {
         const float r = p->res_host[i];
-        if (r == r)
+        if (r == r && (magnitude || r > 0))
             p->sample[n++] = fabsf(r);
     }
-    const double med = n > 0 ? fm__select_kth(p->sample, n, n / 2) : 0;
-    if (med > 0 && sigma > 0 && isfinite(sigma / med))
-        *amin2 = (FM_FOCUS_K * sigma / med) * (FM_FOCUS_K * sigma / med);
+    if (n > 0)
+        *med = fm__select_kth(p->sample, n, n / 2);
     return FM_OK;
+}
+
+/* The disc about the focus of expansion that the ML_2 fits leave out
+ * (general.c says why): |A T|^2 < amin2 = (FM_FOCUS_K sigma / median |1/Z|)^2,
+ * the translational flow at the median inverse depth below FM_FOCUS_K times
+ * the noise sigma (normalised units). amin2 = 0 (nothing left out) when
+ * either is not positive. Uses p->res / p->res_host and p->sample. */
+fm_status fm__focus_bound(fm_plan *p, const double T[3], const double omega[3], double sigma,
+                          double *amin2)
+{
+    *amin2 = 0;
+    double med;
+    fm_status s = fm__median_inverse_depth(p, T, omega, 1, &med);
+    if (s == FM_OK && med > 0 && sigma > 0 && isfinite(sigma / med))
+        *amin2 = (FM_FOCUS_K * sigma / med) * (FM_FOCUS_K * sigma / med);
+    return s;
 }
 
 size_t fm__focus_mark(const fm_plan *p, const double T[3], double amin2, float *img, int how)
