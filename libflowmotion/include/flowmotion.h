@@ -161,7 +161,10 @@ typedef enum fm_method {
     FM_METHOD_BH_GENERAL = 4,
     /* [BH] section 3.2's ML_2 norm (eq. 17) for general motion: the squared
      * flow residual after the best depth and rotation, refined from the
-     * bh-general solution (one device pass per evaluation). */
+     * bh-general solution by Gauss-Newton, without the pixels near the focus
+     * of expansion whose translational flow is below 4 times the noise
+     * (their direction A T is noise: they made the estimate noisier and its
+     * first-order covariance too narrow). */
     FM_METHOD_BH_ML2 = 5,
     /* [BH] end of section 3.3: pure translation under W = 1 (a linear
      * equation) and under U^2 + V^2 = 1; both depend on the axes. */
