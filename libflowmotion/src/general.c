@@ -519,10 +519,11 @@ fm_status fm__bh_ml2(fm_plan *p, const fm_moments *m, fm_motion *out)
     /* a disc over more than a quarter of the image: the translational flow
      * is weak against the noise nearly everywhere, which is the translation
      * test's to say (a pure rotation: 1/Z is noise), not the disc's */
-    if (amin2 > 0 && fm__focus_mark(p, T, amin2, p->sample, FM_FOCUS_WEIGHTS) > npix / 4)
+    const size_t left = amin2 > 0 ? fm__focus_mark(p, T, amin2, p->sample, FM_FOCUS_WEIGHTS) : 0;
+    if (left > npix / 4)
         amin2 = 0;
     cl_mem fw = NULL;
-    if (amin2 > 0 && fm__focus_mark(p, T, amin2, p->sample, FM_FOCUS_WEIGHTS) > 0) {
+    if (amin2 > 0 && left > 0) {
         if ((s = fm__write_weights(p, p->wts, p->sample)) != FM_OK)
             return s;
         fw = p->wts;
@@ -537,18 +538,14 @@ fm_status fm__bh_ml2(fm_plan *p, const fm_moments *m, fm_motion *out)
     if (amin2 > 0) {
         /* the disc about the refined T; the full field again if it moved */
         float *now = p->sample + npix;
-        size_t left = fm__focus_mark(p, T, amin2, now, FM_FOCUS_WEIGHTS);
-        if (left > npix / 4) { /* as above */
-            for (size_t i = 0; i < npix; ++i)
-                now[i] = 1.f;
-            left = 0;
-        }
-        int changed = (left > 0) != (fw != NULL);
-        for (size_t i = 0; fw && !changed && i < npix; ++i)
+        const size_t inside = fm__focus_mark(p, T, amin2, now, FM_FOCUS_WEIGHTS);
+        const int use = inside > 0 && inside <= npix / 4; /* as above */
+        int changed = use != (fw != NULL);
+        for (size_t i = 0; use && fw && !changed && i < npix; ++i)
             changed = now[i] != p->sample[i];
         if (changed) {
             fw = NULL;
-            if (left > 0) {
+            if (use) {
                 if ((s = fm__write_weights(p, p->wts, now)) != FM_OK)
                     return s;
                 fw = p->wts;

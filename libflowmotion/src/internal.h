@@ -232,15 +232,15 @@ double fm__loss_constant(fm_robust loss);
 #define FM_RES_INVERSE_DEPTH 4  /* 1/Z of [EB] eq. 15 */
 #define FM_LOSS_HARD 4          /* fm_weights: 1 where |r| < cs, else 0 */
 int fm__residual_mode(fm_model model);
-/* the disc about the focus of expansion left out of the ML_2 fits (bh-ml2,
- * auto): its bound on |A T|^2 for noise sigma (normalised) at (T, Omega);
- * the disc at T marked in img (npix floats, or NULL to count only), the
- * number of its pixels returned */
 /* the median of 1/Z ([EB] eq. 15) at (T, Omega) over the pixels of positive
  * depth, or (magnitude) of |1/Z| over every pixel; 0 when there is none.
  * Uses p->res / p->res_host and p->sample. */
 fm_status fm__median_inverse_depth(fm_plan *plan, const double T[3], const double omega[3],
                                    int magnitude, double *med);
+/* the disc about the focus of expansion left out of the ML_2 fits (bh-ml2,
+ * auto): its bound on |A T|^2 for noise sigma (normalised) at (T, Omega);
+ * the disc at T marked in img (npix floats, or NULL to count only), the
+ * number of its pixels returned */
 #define FM_FOCUS_K 4.0
 fm_status fm__focus_bound(fm_plan *plan, const double T[3], const double omega[3], double sigma,
                           double *amin2);
