@@ -77,7 +77,7 @@
 #define AUTO_Z_FLAG 2.326    /* Vuong: one-sided 1% */
 #define AUTO_Z_LIST 7.0      /* other models listed below this z */
 #define AUTO_CONE_DEG 20.0   /* "another direction": more than this from T */
-#define AUTO_FIRST_ORDER_DEG 10.0 /* mlab_choice: the bias prediction's range */
+#define AUTO_FIRST_ORDER_DEG 10.0 /* mlab_choice, final_set_choice: the first order's range */
 
 static const int model_k[4] = {0, 3, 2, 5}; /* motion parameters */
 static const int model_d[4] = {0, 0, 1, 1}; /* depth per pixel */
@@ -741,12 +741,23 @@ static fm_status final_set_choice(fm_plan *p, fm_model best, const auto_cfg *cfg
         double c = Th[0] * T[0] + Th[1] * T[1] + Th[2] * T[2];
         const double sg = c < 0 ? -1 : 1;
         c = fabs(c);
+        const double lin = AUTO_FIRST_ORDER_DEG * FM_PI / 180;
         if (c > 0.5) {
             d[0] = sg * (e1[0] * T[0] + e1[1] * T[1] + e1[2] * T[2]) / c;
             d[1] = sg * (e2[0] * T[0] + e2[1] * T[1] + e2[2] * T[2]) / c;
-            excess = fmax(d[0] * d[0] + d[1] * d[1] - (V[0] + V[3]), 0.0);
-            mse_t = ft * (tm.cov[0] + tm.cov[6]) + excess;
-            mse_h = hm.cov[0] + hm.cov[6];
+            /* only within the first order's range (as in mlab_choice): a
+             * hard fit more than AUTO_FIRST_ORDER_DEG from the Tukey fit, or
+             * a difference whose noise is that large, is another minimum,
+             * not the Tukey fit's offset (measured: 64 px, FOV 15, T on the
+             * axis, 30% noise, the hard refinement from a Tukey fit 1.5
+             * degrees off went to 33-34 degrees in 2 of 60 trials, |d| 35
+             * against sqrt(tr V) 6-12, and won on its smaller first-order
+             * MSE) */
+            if (d[0] * d[0] + d[1] * d[1] <= lin * lin && V[0] + V[3] <= lin * lin) {
+                excess = fmax(d[0] * d[0] + d[1] * d[1] - (V[0] + V[3]), 0.0);
+                mse_t = ft * (tm.cov[0] + tm.cov[6]) + excess;
+                mse_h = hm.cov[0] + hm.cov[6];
+            }
         }
     }
     if (mse_h < mse_t) {

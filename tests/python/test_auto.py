@@ -133,3 +133,22 @@ def test_auto_off_axis_does_not_follow_the_ml_ab_bias(ctx):
     assert r["bh-general"][0] > 3.0, r  # the bias this test is about
     assert r["auto"][0] < 0.25 * r["bh-general"][0], r
     assert r["auto"][0] <= 1.5 * r["bh-ml2"][0], r
+
+
+def test_auto_hard_set_does_not_jump_to_another_minimum(ctx):
+    """The final-set choice (auto.c, final_set_choice) compares the Tukey fit
+    with a hard 0/1 set refined from it. At 30% noise the hard refinement
+    can leave for another minimum (here, before the first-order range check:
+    33.6 and 32.6 degrees off where the Tukey fit was 1.5 off, chosen on the
+    hard fit's smaller first-order MSE): a hard fit more than 10 degrees from
+    the Tukey one is not compared, and auto stays near the truth (64 px, FOV
+    15, T on the axis; trials 4 and 28 of this seed)."""
+    sc = synth.scene(64, 64, fov=15, T=(0.0, 0.0, 1.0), omega=(-0.05, 0.0, -0.1),
+                     depth="uniform:2:4", rho=0.3, rng=1)
+    fields = sc.trials(60, np.random.default_rng((1, 7)))
+    with ctx.plan(64, 64, sc.camera, sigma_n=sc.sigma[0]) as plan:
+        for i in (4, 28):
+            m = plan.estimate(fields[i])
+            err = np.degrees(ref.angle(m.T, sc.T))
+            assert m.model == "general" and err < 5.0, (i, err, m.T_sigma_deg)
+            assert m.T_sigma_deg < 90, (i, m.T_sigma_deg)
