@@ -90,6 +90,11 @@ TOL_OMEGA = 1e-6    # numpy vs library: max |Omega difference|, rad/frame
 # the methods also timed without their covariance and the pixel check
 FAST_METHODS = ("bh-translation", "bh-rotation", "bh-general", "bh-ml2", "subspace-biased",
                 "subspace-whitened")
+# robust rows (issue 12's goal "robust vs the same method plain"): each loss on
+# these methods, single calls, at the sizes up to ROBUST_MAX_PIXELS
+ROBUST_METHODS = ("bh-translation", "bh-general", "bh-ml2", "subspace-whitened")
+ROBUST_LOSSES = ("tukey", "cauchy", "huber")
+ROBUST_MAX_PIXELS = 640 * 480
 BATCH_BYTES = 256 << 20   # at most this much flow in one batched block
 BATCH_SECONDS = 0.25      # a batched call should take about this long
 BATCH_MAX = 100
@@ -398,6 +403,30 @@ def bench_size(ctx, w, h, args, methods_s8, methods_s1, log):
             log(f"  {w}x{h} S={label:5s} {m:20s} single {s if s is None else round(s, 3)} ms"
                 f"  batched {b if b is None else round(b, 3)} ms/field"
                 + (f"  ERROR {row['error']}" if "error" in row else ""))
+
+    # robust (IRLS) rows: the same plan, flow and fields as "8", single calls
+    # only (issue 12: robust within 5x of the same method plain)
+    p8 = plans.get("8")
+    if p8 is not None and w * h <= ROBUST_MAX_PIXELS and not args.quick:
+        for m in [m for m in ROBUST_METHODS if m in methods_s8]:
+            for loss in ROBUST_LOSSES:
+                row = {"method": m, "S": f"8 robust {loss}"}
+                try:
+                    one = p8.estimate(flow, m, robust=loss)      # also the warm-up
+                    cyc = itertools.cycle(range(nmax))
+                    row["single"] = measure(lambda: p8.estimate(block[next(cyc)], m,
+                                                                robust=loss),
+                                            budget, warm=False)
+                    row["iterations"] = int(one.iterations)
+                    row["T_error_deg"] = (angle_deg(one.T, T_TRUE) if one.has_translation
+                                          else None)
+                except Exception as exc:  # reported, not fatal
+                    row["error"] = f"{type(exc).__name__}: {exc}"
+                res["rows"].append(row)
+                t = row.get("single", {}).get("median_ms")
+                log(f"  {w}x{h} S=8 robust {loss:6s} {m:20s} single "
+                    f"{t if t is None else round(t, 3)} ms"
+                    + (f"  ERROR {row['error']}" if "error" in row else ""))
 
     # components of the passes (for the goals' explanations), on the same
     # field repeated: the full moments pass (Plan.moments), the given-T pass
@@ -732,8 +761,9 @@ def fit_scaling(sizes_res):
             if "single" not in row:
                 continue
             for mode in ("single", "batched"):
-                series.setdefault((row["method"], row["S"], mode), []).append(
-                    (sr["pixels"], row[mode]["median_ms"]))
+                if mode in row:  # the robust rows are single calls only
+                    series.setdefault((row["method"], row["S"], mode), []).append(
+                        (sr["pixels"], row[mode]["median_ms"]))
         for row in sr["numpy"]:
             series.setdefault((f"numpy {row['method']}", row["S"], "single"), []).append(
                 (sr["pixels"], row["time"]["median_ms"]))
@@ -890,6 +920,89 @@ def goals(result):
                             + (f"{c['cold_ms']:.0f} ms" if "cold_ms" in c else "not measured")
                             + f"; in-process "
                             f"{c.get('in_process_ms', float('nan')):.0f} ms"})
+    return g
+
+
+def goals_issue12(result):
+    """The targets of issue 12, each as measured in this run (a ratio of two
+    rows of the same run, or a rate): goal, target, measured, met, detail."""
+    g = []
+    by = {sr["size"]: sr for sr in result["sizes"]}
+    bw = {b["size"]: b for b in result.get("bandwidth", []) if "bound_ms" in b}
+
+    def ms(sr, m, S="8"):
+        row = find_row(sr, m, S) if sr is not None else None
+        return row["single"]["median_ms"] if row and "single" in row else None
+
+    def add(goal, target, measured, met, detail):
+        g.append({"goal": goal, "target": target, "measured": measured, "met": bool(met),
+                  "detail": detail})
+
+    big, vga, small = by.get("1920x1080"), by.get("640x480"), by.get("320x240")
+    b = bw.get("1920x1080")
+    if big is not None and b:
+        read = b["bound_ms"]  # the read kernel over the same field repeated
+        for S, what in (("8 fast", "covariance, pixel check off"), ("8", "default plan")):
+            for m in ("subspace-biased", "subspace-whitened"):
+                t = ms(big, m, S)
+                if t is not None:
+                    add(f"{m} S=8 1080p vs the read kernel ({what})", "<= 2.5x", t / read,
+                        t / read <= 2.5, f"{t:.2f} ms vs read {read:.3f} ms (same field)")
+        for S, what in (("1", "full 7x7 mask"), ("1 sep", "separable mask")):
+            t = ms(big, "subspace-biased", S)
+            if t is not None:
+                add(f"dense subspace-biased S=1 1080p vs the read kernel ({what})", "<= 6x",
+                    t / read, t / read <= 6, f"{t:.1f} ms vs read {read:.3f} ms")
+        nrow = find_numpy(big, "subspace-biased")
+        t = ms(big, "subspace-biased", "8 fast")
+        if nrow is not None and t is not None:
+            r = nrow["time"]["median_ms"] / t
+            add("subspace-biased S=8 1080p vs numpy (covariance, pixel check off)", ">= 50x",
+                r, r >= 50, f"numpy {nrow['time']['median_ms']:.1f} ms vs {t:.2f} ms")
+    for sr in (big, vga):
+        if sr is None:
+            continue
+        t, base = ms(sr, "subspace-optimized"), ms(sr, "subspace-biased")
+        if t is not None and base:
+            add(f"subspace-optimized vs subspace-biased, {sr['size']}", "<= 3x", t / base,
+                t / base <= 3, f"{t:.2f} vs {base:.2f} ms")
+    if vga is not None:
+        for S, what in (("8", "default plan"), ("8 fast", "covariance off")):
+            t, base = ms(vga, "bh-ml2", S), ms(vga, "bh-general", S)
+            if t is not None and base:
+                add(f"bh-ml2 vs bh-general, 640x480 ({what})", "<= 3x", t / base,
+                    t / base <= 3, f"{t:.2f} vs {base:.2f} ms")
+        for m in ROBUST_METHODS:
+            base = ms(vga, m)
+            for loss in ROBUST_LOSSES:
+                t = ms(vga, m, f"8 robust {loss}")
+                if t is not None and base:
+                    add(f"robust {loss} {m} vs plain, 640x480", "<= 5x", t / base,
+                        t / base <= 5, f"{t:.2f} vs {base:.2f} ms")
+    for sr in (vga, small):
+        if sr is None:
+            continue
+        t, base = ms(sr, "auto"), ms(sr, "subspace-biased")
+        if t is not None and base:
+            add(f"auto vs subspace-biased, {sr['size']}", "<= 5x", t / base, t / base <= 5,
+                f"{t:.1f} vs {base:.2f} ms")
+    row = find_row(small, "bh-translation", "8 fast") if small is not None else None
+    if row is not None and "batched" in row:
+        fps = 1e3 / row["batched"]["median_ms"]
+        add("batched 320x240 bh-translation (covariance off)", ">= 30000 fields/s", fps,
+            fps >= 30000, f"{row['batch_n']} fields per call")
+    hs = {(r["scene"], r["method"]): r for r in result.get("flow_hs", {}).get("rows", [])
+          if r.get("size") == "640x480"}
+    pairs = [(sc, hs[(sc, "horn_schunck defaults")], hs[(sc, "OpenCV DIS medium")])
+             for sc in sorted({sc for sc, _ in hs})
+             if (sc, "horn_schunck defaults") in hs and (sc, "OpenCV DIS medium") in hs]
+    if pairs:
+        r = max(a["ms"] / d["ms"] for _, a, d in pairs)
+        lower = all(a["error"] <= d["error"] for _, a, d in pairs)
+        add("Horn-Schunck 640x480 vs OpenCV DIS medium (time, at lower end-point error)",
+            "<= 1x", r, r <= 1 and lower,
+            "; ".join(f"{sc}: {a['ms']:.0f} vs {d['ms']:.0f} ms, {a['error']:.2f} vs "
+                      f"{d['error']:.2f} px" for sc, a, d in pairs))
     return g
 
 
@@ -1155,6 +1268,15 @@ def write_markdown(result, path):
             L.append(f"| {gl['goal']} | {gl['target']} | {gl['measured']:.3g} | "
                      f"{'yes' if gl['met'] else 'no'} | {gl['detail']} |")
         L.append("")
+    if result.get("goals_issue12"):
+        L.append("## Goals (issue 12)\n")
+        L.append("Each a ratio of two rows of this run (or a rate); `met` as the issue asks.\n")
+        L.append("| goal | target | measured | met | detail |")
+        L.append("| --- | --- | --- | --- | --- |")
+        for gl in result["goals_issue12"]:
+            L.append(f"| {gl['goal']} | {gl['target']} | {gl['measured']:.3g} | "
+                     f"{'yes' if gl['met'] else 'no'} | {gl['detail']} |")
+        L.append("")
     if result.get("flow_hs"):
         L.extend(flow_hs.markdown(result["flow_hs"]))
         L.append("")
@@ -1176,7 +1298,7 @@ def write_plot(result, path, log):
     series = {}
     for sr in result["sizes"]:
         for row in sr["rows"]:
-            if "single" in row:
+            if "single" in row and "robust" not in row["S"]:  # (robust: 2 sizes only)
                 series.setdefault(f"{row['method']} S={row['S']}", []).append(
                     (sr["pixels"] / 1e6, row["single"]["median_ms"],
                      row.get("batched", {}).get("median_ms")))
@@ -1350,6 +1472,7 @@ def main(argv=None):
         ctx.close()
     result["scaling"] = fit_scaling(result["sizes"])
     result["goals"] = goals(result)
+    result["goals_issue12"] = goals_issue12(result)
     result["load_after"] = loadavg()
     result["runtime_s"] = time.perf_counter() - t_start
     result["args"] = {"quick": args.quick, "budget_s": args.budget, "threads": args.threads,
@@ -1362,7 +1485,7 @@ def main(argv=None):
         write_plot(result, os.path.join(out_dir, "bench.png"), log)
     log(f"wrote {out_dir}/bench.json, bench.md{'' if args.no_plot else ', bench.png'} in "
         f"{result['runtime_s']:.0f} s")
-    for gl in result["goals"]:
+    for gl in result["goals"] + result["goals_issue12"]:
         log(f"  goal {gl['goal']}: {gl['measured']:.3g} (target {gl['target']}) "
             f"{'met' if gl['met'] else 'MISSED'}")
     return 0

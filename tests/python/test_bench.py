@@ -119,3 +119,42 @@ def test_fit_scaling_recovers_a_line():
     assert fit["ns_per_pixel"] == pytest.approx(3.0)
     assert fit["intercept_ms"] == pytest.approx(0.5)
     assert fit["r2"] == pytest.approx(1.0)
+
+
+def test_issue12_goals_are_ratios_of_the_runs_rows():
+    """goals_issue12 reads its ratios from rows of one run: robust over plain
+    (single calls only: the robust rows have no batched figure, which the
+    size fit must skip), bh-ml2 over bh-general, against the read kernel."""
+    def row(m, S, ms, batched=True):
+        r = {"method": m, "S": S, "single": {"median_ms": ms}}
+        if batched:
+            r["batched"] = {"median_ms": ms}
+            r["batch_n"] = 10
+        return r
+
+    vga = {"size": "640x480", "pixels": 640 * 480, "numpy": [], "rows": [
+        row("bh-general", "8", 2.0), row("bh-general", "8 fast", 1.0),
+        row("bh-ml2", "8", 5.0), row("bh-ml2", "8 fast", 4.0),
+        row("bh-general", "8 robust tukey", 9.0, batched=False),
+        row("bh-general", "8 robust cauchy", 12.0, batched=False),
+        row("subspace-biased", "8", 10.0), row("auto", "8", 60.0)]}
+    big = {"size": "1920x1080", "pixels": 1920 * 1080, "numpy": [], "rows": [
+        row("subspace-biased", "8 fast", 1.0), row("subspace-biased", "8", 8.0),
+        row("subspace-biased", "1 sep", 3.0)]}
+    result = {"sizes": [vga, big],
+              "bandwidth": [{"size": "1920x1080", "bound_ms": 0.5}]}
+    g = {x["goal"]: x for x in bench_run.goals_issue12(result)}
+    r = g["robust tukey bh-general vs plain, 640x480"]
+    assert r["measured"] == pytest.approx(4.5) and r["met"]
+    r = g["robust cauchy bh-general vs plain, 640x480"]
+    assert r["measured"] == pytest.approx(6.0) and not r["met"]
+    assert g["bh-ml2 vs bh-general, 640x480 (default plan)"]["measured"] == pytest.approx(2.5)
+    assert g["bh-ml2 vs bh-general, 640x480 (covariance off)"]["measured"] == pytest.approx(4.0)
+    assert g["auto vs subspace-biased, 640x480"]["measured"] == pytest.approx(6.0)
+    k = g["subspace-biased S=8 1080p vs the read kernel (covariance, pixel check off)"]
+    assert k["measured"] == pytest.approx(2.0) and k["met"]
+    s1 = g["dense subspace-biased S=1 1080p vs the read kernel (separable mask)"]
+    assert s1["measured"] == pytest.approx(6.0) and s1["met"]
+    # the size fit takes the robust rows' single times and skips their batched
+    fits = bench_run.fit_scaling([vga, big])
+    assert not any(f["S"].startswith("8 robust") and f["mode"] == "batched" for f in fits)
