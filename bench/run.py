@@ -18,6 +18,8 @@ uniform in [2, 10], Gaussian flow noise of 0.1 px):
   single field (Plan.estimate) and batched (Plan.estimate_many on an
   (N, H, W, 2) array); median and interquartile range of repeated runs after
   one warm-up call, with repeats capped adaptively by a time budget per cell;
+  and robust (Tukey, Cauchy, Huber) bh-translation, bh-general, bh-ml2 and
+  subspace-whitened, single calls, at 320x240 and 640x480;
 * vectorised numpy implementations (bench/numpy_impl.py) of bh-translation,
   bh-rotation, subspace-biased at S = 8 and dense S = 1, checked to give the
   library's T (and Omega) within stated tolerances;
@@ -40,7 +42,8 @@ uniform in [2, 10], Gaussian flow noise of 0.1 px):
   scikit-image's stereo_motorcycle and 40-60 px synthetic motions, beside
   OpenCV's DIS (medium) and Farneback, and the Yosemite camera translation
   from each flow;
-* the ratios against the goals of issue 6.
+* the ratios against the goals of issue 6, and of issue 12 (goals_issue12:
+  each target as a ratio of two rows of the same run).
 
 Measuring more cores: on a machine with N cores run
 ``bench/run.py --threads 1,2,4,...,N`` (each count is a subprocess with
