@@ -579,12 +579,13 @@ fm_status fm__covariance_given_t_block(fm_plan *p, cl_mem weights, const double 
     return FM_OK;
 }
 
-fm_status fm__covariance_in_plane(fm_plan *p, const double v3[3], double var_o, fm_motion *out)
+fm_status fm__covariance_in_plane(fm_plan *p, const double v3[3], double var_o, cl_mem wts,
+                                  fm_motion *out)
 {
     memset(out->cov, 0, sizeof out->cov);
     fm_jac_sums js, jr;
     double kappa = 1, e1[3], e2[3];
-    fm_status s = fm__jacobian_sums(p, FM_OBJ_ML2, out->T, out->omega, NULL, &js, &kappa);
+    fm_status s = fm__jacobian_sums(p, FM_OBJ_ML2, out->T, out->omega, wts, &js, &kappa);
     if (s != FM_OK)
         return s;
     const double *T = out->T;

@@ -384,7 +384,8 @@ fm_status fm__covariance_given_t_block(fm_plan *p, cl_mem weights, const double 
  * along v3, of variance var_o (from the constraints, subspace.c), which
  * also moves phi and Omega by -H_PP^-1 H_Po o. Fills out->cov and the rest
  * as fm__covariance. */
-fm_status fm__covariance_in_plane(fm_plan *p, const double v3[3], double var_o, fm_motion *out);
+fm_status fm__covariance_in_plane(fm_plan *p, const double v3[3], double var_o, cl_mem wts,
+                                  fm_motion *out);
 /* e1, e2 of the tangent plane of unit T: a = the axis of T's smallest
  * |component|, e1 = unit(T x a), e2 = T x e1 (flowmotion.analysis.tangent_basis) */
 void fm__tangent_basis(const double T[3], double e1[3], double e2[3]);
@@ -435,8 +436,10 @@ int fm__given_t_coarse_step(const fm_plan *plan);
 /* the translation-evidence test alone for out->T, out->omega on the bound
  * field weighted by wts (NULL: none) (sets the flag) */
 fm_status fm__check_translation(fm_plan *plan, cl_mem wts, fm_motion *out);
-/* finish a T-only estimate: Omega by eq. 14 and the ML_2 residual */
-fm_status fm__finish_with_rotation(fm_plan *plan, const fm_moments *m, fm_motion *out);
+/* finish a T-only estimate: Omega by eq. 14 and the ML_2 residual, with
+ * the pixel weights wts (NULL: none) */
+fm_status fm__finish_with_rotation(fm_plan *plan, const fm_moments *m, cl_mem wts,
+                                   fm_motion *out);
 
 /* general.c: [BH] section 5 (ML_ab, eq. 72-75) and the ML_2 refinement */
 /* ML_2 refinement from T with the same options and weights wts (Newton on
@@ -478,8 +481,10 @@ double fm__general_region_error(const void *buf, const double T[3], const double
 fm_status fm__bh_ml2(fm_plan *plan, const fm_moments *m, fm_motion *out);
 
 /* subspace_optimized.c: [EB] section 2.7, T on the circle of v1, v2 (eq. 16) */
+/* (*fw: p->wts when the ML_2 search left out the disc about the focus of
+ * expansion, whose 0/1 weights it then holds for the covariance; else NULL) */
 fm_status fm__optimize_phi(fm_plan *plan, const fm_moments *m, const double v1[3],
-                           const double v2[3], fm_motion *out);
+                           const double v2[3], fm_motion *out, cl_mem *fw);
 
 /* Index of the monomial x^i y^j (i + j <= 4) in fm_moments.geom and, for
  * i + j <= 3, in flow_u / flow_v (graded order). */

@@ -430,7 +430,7 @@ static fm_status subspace_covariance(fm_plan *p, fm_method method, const double 
  * (tau_j . v3) g + (g . tau_j) v3 (sigma^2 and kappa_c as in
  * subspace_covariance). The in-plane part is ML_2's (covariance.c). */
 static fm_status optimized_covariance(fm_plan *p, const double vals[3], const double vecs[9],
-                                      const float *wc, fm_motion *out)
+                                      const float *wc, cl_mem fw, fm_motion *out)
 {
     const double *T = out->T;
     const double v1[3] = {vecs[0], vecs[3], vecs[6]}, v2[3] = {vecs[1], vecs[4], vecs[7]};
@@ -485,7 +485,7 @@ static fm_status optimized_covariance(fm_plan *p, const double vals[3], const do
         if (var_o > 0 && J > var_o * chi2_999_over_k(ng - 1))
             var_o = J;
     }
-    return fm__covariance_in_plane(p, v3, var_o, out);
+    return fm__covariance_in_plane(p, v3, var_o, fw, out);
 }
 
 /* ---- the pixel-level check of a constraint estimate (issue 11) ---------
@@ -710,17 +710,18 @@ fm_status fm__subspace(fm_plan *p, fm_method method, const fm_moments *m, fm_mot
         out->flags |= FM_FLAG_AMBIGUOUS;
     if (method == FM_METHOD_SUBSPACE_OPTIMIZED) {
         const double v2[3] = {vecs[1], vecs[4], vecs[7]};
-        if ((s = fm__optimize_phi(p, m, T, v2, out)) != FM_OK)
+        cl_mem fw = NULL;
+        if ((s = fm__optimize_phi(p, m, T, v2, out, &fw)) != FM_OK)
             return s;
         if (!wants_covariance(p))
             fm__covariance_skipped(out);
-        else if ((s = optimized_covariance(p, vals, vecs, NULL, out)) != FM_OK)
+        else if ((s = optimized_covariance(p, vals, vecs, NULL, fw, out)) != FM_OK)
             return s;
         return pixel_check(p, m, out);
     }
     memcpy(out->T, T, sizeof T);
     out->flags |= FM_FLAG_HAS_T;
-    if ((s = fm__finish_with_rotation(p, m, out)) != FM_OK)
+    if ((s = fm__finish_with_rotation(p, m, NULL, out)) != FM_OK)
         return s;
     if (!wants_covariance(p))
         fm__covariance_skipped(out);
@@ -1100,16 +1101,17 @@ fm_status fm__subspace_robust(fm_plan *p, fm_method method, const float *flow,
     if (s == FM_OK && method == FM_METHOD_SUBSPACE_OPTIMIZED) {
         /* v1, v2 of the reweighted D (T = v1 now) */
         const double v2[3] = {vecs[1], vecs[4], vecs[7]};
-        s = fm__optimize_phi(p, &m, T, v2, out);
+        cl_mem fw = NULL;
+        s = fm__optimize_phi(p, &m, T, v2, out, &fw);
         if (s == FM_OK && !wants_covariance(p))
             fm__covariance_skipped(out);
         else if (s == FM_OK)
-            s = optimized_covariance(p, vals, vecs, p->con_w, out);
+            s = optimized_covariance(p, vals, vecs, p->con_w, fw, out);
         out->iterations += iters;
     } else if (s == FM_OK) {
         memcpy(out->T, T, sizeof T);
         out->flags |= FM_FLAG_HAS_T;
-        s = fm__finish_with_rotation(p, &m, out);
+        s = fm__finish_with_rotation(p, &m, NULL, out);
         if (s == FM_OK && !wants_covariance(p))
             fm__covariance_skipped(out);
         else if (s == FM_OK)

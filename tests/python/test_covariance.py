@@ -220,7 +220,8 @@ def focus_weights(flow, cam, start, T, mask=None):
     """bh-ml2's pixels (general.c, focus_bound): 0 where |A T|^2 < (4 sigma /
     median |1/Z|)^2, sigma = 1.4826 median |e| of its residual across A T and
     1/Z = (A T) . (u - B Omega) / |A T|^2 ([EB] eq. 15), both at the starting
-    estimate ``start`` (bh-general's)."""
+    estimate ``start`` (bh-general's; for subspace-optimized, subspace_optimized.c
+    phi_disc, the final estimate itself)."""
     x, y, ok, u, v, Bu, Bv = pixel_terms(flow, cam, mask)
     T0, om = np.asarray(start.T, float), np.asarray(start.omega, float)
     ax, ay = -T0[0] + x * T0[2], -T0[1] + y * T0[2]
@@ -581,8 +582,13 @@ def test_optimized_covariance_matches_reference(ctx, rng):
     grid[okc] = rn
     kappa_c = lag_kappa(grid.astype(np.float32).astype(np.float64))
     var_o = kappa_c * (rn ** 2).sum() / (len(rn) - 2) * np.einsum("ni,nij,nj->", hj, M, hj)
-    # ML_2 sums at the estimate, in the basis (e_phi, o, Omega)
-    e, ok = residuals(flow, cam, Tm, m.omega, "ml2")
+    # ML_2 sums at the estimate, in the basis (e_phi, o, Omega), without the
+    # pixels near the focus of expansion (subspace_optimized.c, phi_disc: the
+    # disc at the final T, its bound from the residuals there)
+    fw = focus_weights(flow, cam, m, Tm) > 0
+    assert 0 < (~fw).sum() < 0.05 * fw.size  # some pixels, not many
+    e, ok_all = residuals(flow, cam, Tm, m.omega, "ml2")
+    ok = ok_all & fw
     J = jacobian(flow, cam, Tm, m.omega, "ml2")[ok]
     H = J.T @ J
     N, _ = noise_share(flow, cam, Tm, m.omega, "ml2")
@@ -597,7 +603,7 @@ def test_optimized_covariance_matches_reference(ctx, rng):
     Rb[:2, 0], Rb[:2, 1] = E.T @ eph, E.T @ vo
     Hr, Sr = Rb.T @ H @ Rb, Rb.T @ Sx @ Rb
     P = [0, 2, 3, 4]
-    E_img = np.where(ok, e * math.sqrt(cam.fx * cam.fy), np.nan)
+    E_img = np.where(ok_all, np.where(fw, e, 0.0) * math.sqrt(cam.fx * cam.fy), np.nan)
     kpx = lag_kappa(E_img.astype(np.float32).astype(np.float64))
     n = ok.sum()
     Hi = np.linalg.inv(Hr[np.ix_(P, P)])
