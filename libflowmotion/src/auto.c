@@ -665,8 +665,8 @@ static fm_status refine_depth_model(fm_plan *p, fm_model model, double T[3], dou
  * tr V, so
  *   MSE_tukey = tr C_tukey + max(|d|^2 - tr V, 0),  MSE_hard = tr C_hard
  * (the hard set's own bias, 0.02 of the above, neglected); the smaller wins.
- * Either way d d^T is added to the chosen fit's T block (extra3: d d^T as
- * a 3 x 3 matrix, projected onto the reported tangent plane). That is
+ * Either way d d^T is added to the chosen fit's T block (d3: d as a
+ * 3-vector; its projection b onto the reported tangent plane adds b b^T). That is
  * E[d d^T] = bias bias^T + V, conservative by V, and needed: the choice keeps
  * Tukey's fit where d is small, where the unbiased estimate |d|^2 - tr V of
  * the bias is zero and the bias is not (measured, the scene above, 300
@@ -675,15 +675,13 @@ static fm_status refine_depth_model(fm_plan *p, fm_model model, double T[3], dou
  * against sqrt(tr V) 0.5-1.2 and T_sigma_hard 0.63-1.28). For the hard set
  * it is the choice's own uncertainty (see below).
  * On entry p->wts holds the Tukey fit's weights and T, w, E, wsum, conv its
- * result; on return they hold the chosen fit's (*hard = 1: the hard set).
+ * result; on return they hold the chosen fit's.
  * Uses both halves of p->sample. */
 static fm_status final_set_choice(fm_plan *p, fm_model best, const auto_cfg *cfg, double sigma,
                                   double c2, double s2, double T[3], double w[3], double *E,
-                                  double *wsum, int *evals, int *conv, int *hard,
-                                  double extra3[9])
+                                  double *wsum, int *evals, int *conv, double d3[3])
 {
-    *hard = 0;
-    memset(extra3, 0, 9 * sizeof(double));
+    memset(d3, 0, 3 * sizeof(double));
     const size_t npix = (size_t)p->width * p->height;
     const fm_objective obj = model_objective(best);
     const int trans = best == FM_MODEL_TRANSLATION, solve = best == FM_MODEL_GENERAL;
@@ -761,12 +759,14 @@ static fm_status final_set_choice(fm_plan *p, fm_model best, const auto_cfg *cfg
             }
         }
     }
-    /* d d^T, the term the chosen fit's T block gains (as a 3 x 3 matrix in
-     * the space of T: the reported tangent plane is the final T's) */
-    double e1[3], e2[3], d3[3];
-    fm__tangent_basis(Th, e1, e2);
-    for (int i = 0; i < 3; ++i)
-        d3[i] = d[0] * e1[i] + d[1] * e2[i];
+    /* d as a 3-vector (the reported tangent plane is the final T's), whose
+     * d d^T the chosen fit's T block gains; none without a comparison */
+    if (mse_t < HUGE_VAL) {
+        double e1[3], e2[3];
+        fm__tangent_basis(Th, e1, e2);
+        for (int i = 0; i < 3; ++i)
+            d3[i] = d[0] * e1[i] + d[1] * e2[i];
+    }
     if (mse_h < mse_t) {
         /* the hard set: p->wts already holds it. Its cone gains d d^T too:
          * the hard set is chosen where d is large, and where Tukey's fit is
@@ -780,22 +780,12 @@ static fm_status final_set_choice(fm_plan *p, fm_model best, const auto_cfg *cfg
         *E = Eh;
         *wsum = wsh;
         *conv = cvh;
-        *hard = 1;
-        for (int i = 0; i < 3; ++i)
-            for (int j = 0; j < 3; ++j)
-                extra3[i * 3 + j] = d3[i] * d3[j];
         return FM_OK;
     }
     /* Tukey's: its weights back, and d d^T in its cone (adding V as well,
      * E[d d^T] = bias bias^T + V read the other way, over-covered: 97.2 and
      * 98.2% in the Laplace 1% scenes of FOV 60) */
-    if ((s = fm__write_weights(p, p->wts, wt)) != FM_OK)
-        return s;
-    if (mse_t < HUGE_VAL)
-        for (int i = 0; i < 3; ++i)
-            for (int j = 0; j < 3; ++j)
-                extra3[i * 3 + j] = d3[i] * d3[j];
-    return FM_OK;
+    return fm__write_weights(p, p->wts, wt);
 }
 
 /* The ML_ab candidate of the final refinement, chosen by the predicted mean
@@ -1171,8 +1161,8 @@ static fm_status run(fm_plan *p, const fm_moments *m, fm_motion *out, float *wei
     }
     /* 3. refinement of the chosen model */
     double T[3] = {0, 0, 0}, w[3] = {0, 0, 0}, E = 0, wsum = 0;
-    int conv = 0, hard_set = 0;
-    double extra3[9] = {0};
+    int conv = 0;
+    double d3[3] = {0, 0, 0};
     fm_moments mw;
     memset(&mw, 0, sizeof mw);
     alt_entry alts[FM_MAX_ALTERNATIVES];
@@ -1336,7 +1326,7 @@ static fm_status run(fm_plan *p, const fm_moments *m, fm_motion *out, float *wei
             conv = cv3;
             if (cfg.set_choice && cfg.final_sel == 0 &&
                 (s = final_set_choice(p, best, &cfg, sc, c2, s2, T, w, &E, &wsum, &evals,
-                                      &conv, &hard_set, extra3)) != FM_OK)
+                                      &conv, d3)) != FM_OK)
                 return s;
         } else if ((s = depth_model_weights(p, best, T, w, sigma, &cfg, 0)) != FM_OK) {
             return s;
@@ -1422,26 +1412,15 @@ static fm_status run(fm_plan *p, const fm_moments *m, fm_motion *out, float *wei
         return s;
     if (best != FM_MODEL_NONE && (s = m_estimator_correction(p, out)) != FM_OK)
         return s;
-    int any_extra = 0;
-    for (int i = 0; i < 9; ++i)
-        any_extra |= extra3[i] != 0;
-    if (any_extra && out->T_sigma_deg < 90) {
-        /* the final-set choice's term (final_set_choice) in the cone,
-         * projected onto the reported tangent plane: e_k^T X e_l */
+    if ((d3[0] != 0 || d3[1] != 0 || d3[2] != 0) && out->T_sigma_deg < 90) {
+        /* the final-set choice's d d^T (final_set_choice) in the cone */
         const double *e = out->tangent;
-        double X[2][2];
-        for (int k = 0; k < 2; ++k)
-            for (int l = 0; l < 2; ++l) {
-                double v = 0;
-                for (int i = 0; i < 3; ++i)
-                    for (int j = 0; j < 3; ++j)
-                        v += e[3 * k + i] * extra3[i * 3 + j] * e[3 * l + j];
-                X[k][l] = v;
-            }
-        out->cov[0] += X[0][0];
-        out->cov[1] += 0.5 * (X[0][1] + X[1][0]);
-        out->cov[5] += 0.5 * (X[0][1] + X[1][0]);
-        out->cov[6] += X[1][1];
+        const double b0 = e[0] * d3[0] + e[1] * d3[1] + e[2] * d3[2];
+        const double b1 = e[3] * d3[0] + e[4] * d3[1] + e[5] * d3[2];
+        out->cov[0] += b0 * b0;
+        out->cov[1] += b0 * b1;
+        out->cov[5] += b0 * b1;
+        out->cov[6] += b1 * b1;
         out->T_sigma_deg = fmin(sqrt(fmax(out->cov[0] + out->cov[6], 0.0)) * 180 / FM_PI, 180.0);
     }
     /* 7. ML_2 or ML_ab, by the predicted mean squared error of T */

@@ -485,23 +485,9 @@ static fm_status ml2_gauss_newton(fm_plan *p, cl_mem wts, int solve_omega, int r
  * pixels). So bh-ml2 leaves out |A T|^2 < (4 sigma / median(1/Z))^2, a disc
  * about the focus of expansion of its starting T (fixed during a
  * minimisation, so that the objective stays smooth in T), then once more
- * about the refined T. robust.c holds the disc (fm__focus_bound,
- * fm__focus_mark), auto.c applies it to its weights. */
-/* (4 sigma / median |1/Z|)^2 at (T, Omega) with sigma the MAD scale of the
- * ML_2 residual there (fm__focus_bound, robust.c) */
-static fm_status focus_bound(fm_plan *p, const fm_moments *m, const double T[3],
-                             const double omega[3], double *amin2)
-{
-    *amin2 = 0;
-    fm_status s = fm__robust_prepare(p);
-    if (s != FM_OK)
-        return s;
-    fm__set_scale_floor(p, m);
-    if ((s = fm__residuals(p, T, omega, 0)) != FM_OK)
-        return s;
-    return fm__focus_bound(p, T, omega, fm__robust_scale(p, 0, NULL), amin2);
-}
-
+ * about the refined T. robust.c holds the disc (fm__focus_bound_ml2,
+ * fm__focus_mark), auto.c applies it to its weights, subspace_optimized.c
+ * to its search over phi. */
 fm_status fm__bh_ml2(fm_plan *p, const fm_moments *m, fm_motion *out)
 {
     /* [BH] 3.3: the ML_ab solution as the starting value of the ML_2
@@ -513,7 +499,7 @@ fm_status fm__bh_ml2(fm_plan *p, const fm_moments *m, fm_motion *out)
     /* the pixels near the focus of expansion left out (above): p->wts holds
      * their 0/1 weights, fw = NULL when none is */
     if (!(out->flags & FM_FLAG_WEAK_TRANSLATION) &&
-        (s = focus_bound(p, m, T, out->omega, &amin2)) != FM_OK)
+        (s = fm__focus_bound_ml2(p, m, T, out->omega, &amin2)) != FM_OK)
         return s;
     const size_t npix = (size_t)p->width * p->height;
     /* a disc over more than a quarter of the image: the translational flow

@@ -84,8 +84,7 @@ fm_status fm__check_translation(fm_plan *p, cl_mem wts, fm_motion *out)
 fm_status fm__finish_with_rotation(fm_plan *p, const fm_moments *m, cl_mem wts, fm_motion *out)
 {
     double E = 0, n = 0, w[3] = {0, 0, 0}; /* set when s is FM_OK (for gcc -O3's warning) */
-    fm_status s = wts ? fm__given_t_ex(p, out->T, 1, 1, 0.0, 0.0, 1, wts, &E, w, &n, NULL)
-                      : fm__given_t(p, out->T, 1, &E, w, &n, NULL);
+    fm_status s = fm__given_t_ex(p, out->T, 1, 1, 0.0, 0.0, 1, wts, &E, w, &n, NULL);
     if (s != FM_OK)
         return s;
     memcpy(out->omega, w, sizeof w);

@@ -244,6 +244,10 @@ fm_status fm__median_inverse_depth(fm_plan *plan, const double T[3], const doubl
 #define FM_FOCUS_K 4.0
 fm_status fm__focus_bound(fm_plan *plan, const double T[3], const double omega[3], double sigma,
                           double *amin2);
+/* the same bound with sigma the MAD scale of the ML_2 residual at (T,
+ * Omega) (bh-ml2, subspace-optimized; the robust buffers made at once) */
+fm_status fm__focus_bound_ml2(fm_plan *plan, const fm_moments *m, const double T[3],
+                              const double omega[3], double *amin2);
 #define FM_FOCUS_WEIGHTS 0 /* img: 0 in the disc, 1 elsewhere */
 #define FM_FOCUS_NAN 1     /* img: NaN in the disc (no residual), the rest as it was */
 size_t fm__focus_mark(const fm_plan *plan, const double T[3], double amin2, float *img, int how);

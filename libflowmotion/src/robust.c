@@ -119,6 +119,19 @@ fm_status fm__focus_bound(fm_plan *p, const double T[3], const double omega[3], 
     return s;
 }
 
+fm_status fm__focus_bound_ml2(fm_plan *p, const fm_moments *m, const double T[3],
+                              const double omega[3], double *amin2)
+{
+    *amin2 = 0;
+    fm_status s = fm__robust_prepare(p);
+    if (s != FM_OK)
+        return s;
+    fm__set_scale_floor(p, m);
+    if ((s = fm__residuals(p, T, omega, 0)) != FM_OK)
+        return s;
+    return fm__focus_bound(p, T, omega, fm__robust_scale(p, 0, NULL), amin2);
+}
+
 size_t fm__focus_mark(const fm_plan *p, const double T[3], double amin2, float *img, int how)
 {
     size_t out = 0;

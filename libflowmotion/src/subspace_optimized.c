@@ -8,7 +8,7 @@
  * Called by subspace.c (fm__subspace) for FM_METHOD_SUBSPACE_OPTIMIZED;
  * one given-T pass per evaluation on the bound field; the full-field finish
  * leaves out the disc about the focus of expansion (phi_disc, with robust.c's
- * fm__focus_bound / fm__focus_mark, in the plan's robust buffers), nothing
+ * fm__focus_bound_ml2 / fm__focus_mark, in the plan's robust buffers), nothing
  * allocated after the first call. The 1-D minimiser is Brent's (sphere.c). */
 #include <math.h>
 #include <string.h>
@@ -65,9 +65,7 @@ static fm_status phi_disc(fm_plan *p, const fm_moments *m, const double T[3], cl
         return FM_OK;
     if (s != FM_OK)
         return s;
-    fm__set_scale_floor(p, m);
-    if ((s = fm__residuals(p, T, w, 0)) != FM_OK ||
-        (s = fm__focus_bound(p, T, w, fm__robust_scale(p, 0, NULL), &amin2)) != FM_OK)
+    if ((s = fm__focus_bound_ml2(p, m, T, w, &amin2)) != FM_OK)
         return s;
     const size_t npix = (size_t)p->width * p->height;
     const size_t k = amin2 > 0 ? fm__focus_mark(p, T, amin2, img, FM_FOCUS_WEIGHTS) : 0;
