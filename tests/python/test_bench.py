@@ -155,6 +155,11 @@ def test_issue12_goals_are_ratios_of_the_runs_rows():
     assert k["measured"] == pytest.approx(2.0) and k["met"]
     s1 = g["dense subspace-biased S=1 1080p vs the read kernel (separable mask)"]
     assert s1["measured"] == pytest.approx(6.0) and s1["met"]
-    # the size fit takes the robust rows' single times and skips their batched
-    fits = bench_run.fit_scaling([vga, big])
-    assert not any(f["S"].startswith("8 robust") and f["mode"] == "batched" for f in fits)
+    # the size fit takes the robust rows' single times and skips their
+    # batched figures, which they do not have (three sizes: a fit exists)
+    sizes = [{"size": f"{n}x{n}", "pixels": n * n, "numpy": [],
+              "rows": [row("bh-general", "8 robust tukey", 1.0 + 1e-5 * n * n, batched=False)]}
+             for n in (100, 200, 400)]
+    fits = [f for f in bench_run.fit_scaling(sizes) if f["S"] == "8 robust tukey"]
+    assert [f["mode"] for f in fits] == ["single"]
+    assert fits[0]["ns_per_pixel"] == pytest.approx(10.0)  # 1e-5 ms a pixel
