@@ -435,7 +435,6 @@ def bench_size(ctx, w, h, args, methods_s8, methods_s1, log):
     # field repeated: the full moments pass (Plan.moments), the given-T pass
     # of [EB] eq. 14 (Plan.rotation_given), and the C calls without the
     # Python wrapper (cffi straight to fm_plan_estimate / _batch)
-    p8 = plans.get("8")
     if p8 is not None:
         comp = res["components"]
         try:
