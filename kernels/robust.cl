@@ -27,21 +27,13 @@
  * and the scalar forms give the same bits (FM_RESIDUAL8 / FM_RESIDUAL1). */
 #define FM_ROT_U(X, Y) (omega.x * (X) * (Y) - omega.y * ((X) * (X) + 1.f) + omega.z * (Y))
 #define FM_ROT_V(X, Y) (omega.x * ((Y) * (Y) + 1.f) - omega.y * (X) * (Y) - omega.z * (X))
-__kernel void fm_residuals(__global const float *flow,
-                           __global const uchar *mask, int has_mask,
-                           int width, int height, fm_cam cam,
-                           float4 T, float4 omega, int mode, __global const float *xt,
-                           __global float *res)
+/* the residuals of one row (frow, mrow) into rrow */
+inline void fm_res_row(__global const float *frow, __global const uchar *mrow, int has_mask,
+                            int width, float y, fm_cam cam, float4 T, float4 omega, int mode,
+                            __global const float *xt, __global float *rrow)
 {
-    const int row = get_global_id(0);
-    if (row >= height)
-        return;
-    const float y = fm_norm_y(row, cam);
     const float ifx = (float)cam.inv_fx, ify = (float)cam.inv_fy;
     const float nan = as_float(0x7fc00000u);
-    __global const float *frow = flow + (size_t)row * width * 2;
-    __global const uchar *mrow = mask + (size_t)row * width;
-    __global float *rrow = res + (size_t)row * width;
     /* rotational flow, [BH] eq. 8: u_r = a x y - b (1 + x^2) + c y,
      * v_r = a (1 + y^2) - b x y - c x */
     const float be = -T.y + y * T.z;
@@ -106,6 +98,19 @@ __kernel void fm_residuals(__global const float *flow,
 #undef FM_ROT_U
 #undef FM_ROT_V
 
+__kernel void fm_residuals(__global const float *flow,
+                           __global const uchar *mask, int has_mask,
+                           int width, int height, fm_cam cam,
+                           float4 T, float4 omega, int mode, __global const float *xt,
+                           __global float *res)
+{
+    const int row = get_global_id(0);
+    if (row >= height)
+        return;
+    fm_res_row(flow + (size_t)row * width * 2, mask + (size_t)row * width, has_mask, width,
+                    fm_norm_y(row, cam), cam, T, omega, mode, xt, res + (size_t)row * width);
+}
+
 /* loss: 1 Cauchy w = 1 / (1 + (r/(c s))^2); 2 Huber w = min(1, c s / |r|);
  * 3 Tukey w = (1 - (r/(c s))^2)^2 for |r| < c s, else 0; 4 (auto's inlier
  * set) w = 1 for |r| < c s, else 0. NaN -> 0. One work-item per
@@ -155,4 +160,101 @@ __kernel void fm_weights(__global const float *res, int n, int loss, float cs,
         vstore8(fm_weight8(vload8(0, res + i), loss, cs), 0, wts + i);
     for (int i = ev; i < e; ++i)
         wts[i] = fm_weight1(res[i], loss, cs);
+}
+
+/* One step of the robust fits' IRLS (robust.c) in one pass: per row, the
+ * residuals of (T, Omega) in `mode` into res (as fm_residuals) and what
+ * the host needs of them for their median (fm_bracket_row), their
+ * weights for `loss` at cs = c sigma into wts (as fm_weights) and the
+ * row's weighted moments into partial[row * FM_NMOM] (as fm_moments_w,
+ * every sum when full, else those of the translation-only methods: the
+ * same n, G and flow sums). The row is read from memory once and its
+ * residuals and weights are still in cache when the next stage reads
+ * them; each value is that of the separate kernels, bit for bit. */
+/* The median's bracket of one row of residuals: counts[0] += the |r| below
+ * lo, counts[1] += those in [lo, hi), counts[2] += those not NaN, and the
+ * |r| in [lo, hi) into sel from the place counts[1] had (the rows' order in
+ * sel is that of the atomics, which no selection depends on). */
+inline void fm_bracket_row(__global const float *rrow, int width, float lo, float hi,
+                           volatile __global int *counts, __global float *sel)
+{
+    int8 nb8 = 0, ni8 = 0, nv8 = 0;
+    const int wv = width & ~7;
+    for (int i = 0; i < wv; i += 8) {
+        const float8 a = fabs(vload8(0, rrow + i));
+        nv8 -= isequal(a, a); /* -1 where true */
+        nb8 -= isless(a, (float8)lo);
+        ni8 -= isgreaterequal(a, (float8)lo) & isless(a, (float8)hi);
+    }
+    int nb = nb8.s0 + nb8.s1 + nb8.s2 + nb8.s3 + nb8.s4 + nb8.s5 + nb8.s6 + nb8.s7;
+    int ni = ni8.s0 + ni8.s1 + ni8.s2 + ni8.s3 + ni8.s4 + ni8.s5 + ni8.s6 + ni8.s7;
+    int nv = nv8.s0 + nv8.s1 + nv8.s2 + nv8.s3 + nv8.s4 + nv8.s5 + nv8.s6 + nv8.s7;
+    for (int i = wv; i < width; ++i) {
+        const float a = fabs(rrow[i]);
+        nv += a == a;
+        nb += a < lo;
+        ni += a >= lo && a < hi;
+    }
+    atomic_add(counts, nb);
+    atomic_add(counts + 2, nv);
+    if (ni == 0)
+        return;
+    /* few values are in the bracket, about half are below it: the test is
+     * made eight at a time and only the octets holding one branch */
+    int m = atomic_add(counts + 1, ni);
+    for (int i = 0; i < wv; i += 8) {
+        const float8 a = fabs(vload8(0, rrow + i));
+        const int8 in = isgreaterequal(a, (float8)lo) & isless(a, (float8)hi);
+        if (any(in)) {
+            float av[8];
+            int iv[8];
+            vstore8(a, 0, av);
+            vstore8(in, 0, iv);
+            for (int l = 0; l < 8; ++l)
+                if (iv[l])
+                    sel[m++] = av[l];
+        }
+    }
+    for (int i = wv; i < width; ++i) {
+        const float a = fabs(rrow[i]);
+        if (a >= lo && a < hi)
+            sel[m++] = a;
+    }
+}
+
+/* bracket: lo < hi also counts and gathers the row's residuals for the
+ * median (fm_bracket_row) into counts and sel */
+__kernel void fm_irls(__global const float *flow, __global const uchar *mask, int has_mask,
+                      int width, int height, fm_cam cam, float4 T, float4 omega, int mode,
+                      __global const float *xt, __global const float *xs,
+                      __global const float *yt, __global const float *ys,
+                      __global float *res, int loss, float cs, __global float *wts, int full,
+                      __global double *partial, float lo, float hi,
+                      volatile __global int *counts, __global float *sel)
+{
+    const int row = get_global_id(0);
+    if (row >= height)
+        return;
+    __global float *rrow = res + (size_t)row * width, *wrow = wts + (size_t)row * width;
+    fm_res_row(flow + (size_t)row * width * 2, mask + (size_t)row * width, has_mask, width,
+                    fm_norm_y(row, cam), cam, T, omega, mode, xt, rrow);
+    if (lo < hi)
+        fm_bracket_row(rrow, width, lo, hi, counts, sel);
+    const int wv = width & ~7;
+    for (int i = 0; i < wv; i += 8)
+        vstore8(fm_weight8(vload8(0, rrow + i), loss, cs), 0, wrow + i);
+    for (int i = wv; i < width; ++i)
+        wrow[i] = fm_weight1(rrow[i], loss, cs);
+    double acc[FM_NMOM];
+    for (int k = 0; k < FM_NMOM; ++k)
+        acc[k] = 0.0;
+    if (full)
+        fm_moments_row(flow, mask, has_mask, width, row, xt, xs, yt[row], ys[row], 1, wts, 1, 0,
+                       width, acc);
+    else
+        fm_moments_row(flow, mask, has_mask, width, row, xt, xs, yt[row], ys[row], 0, wts, 1, 0,
+                       width, acc);
+    __global double *out = partial + (size_t)row * FM_NMOM;
+    for (int k = 0; k < FM_NMOM; ++k)
+        out[k] = acc[k];
 }

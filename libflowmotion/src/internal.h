@@ -90,7 +90,8 @@ struct fm_plan {
     int32_t rows_per_item, moment_items; /* moments pass: rows per work-item, items */
     /* robust estimation (robust.c, auto.c), made on first use (fm__robust_prepare) */
     cl_mem res, wts;
-    cl_kernel k_residuals, k_weights, k_moments_w;
+    cl_mem sel, sel_counts; /* the IRLS pass's median bracket: |r| in it, 4 counts */
+    cl_kernel k_residuals, k_weights, k_moments_w, k_irls;
     float *res_host, *sample;
     uint8_t *inliers;
     /* the tile moments of the least-median starts (fm__tiles_create, robust.c):
@@ -132,8 +133,9 @@ fm_status fm__plan_bind(fm_plan *plan, const float *flow, const uint8_t *mask);
 fm_status fm__plan_bind_range(fm_plan *plan, const float *flow, size_t nfloats,
                               const uint8_t *mask, size_t nbytes_mask);
 void fm__plan_unbind(fm_plan *plan);
-/* The plan's robust buffers and kernels (res, wts, res_host, sample,
- * inliers, the tile scratch, k_residuals, k_weights, k_moments_w): made on
+/* The plan's robust buffers and kernels (res, wts, sel, sel_counts,
+ * res_host, sample, inliers, the tile scratch, k_residuals, k_weights,
+ * k_moments_w, k_irls): made on
  * the first robust call, kept until fm_plan_destroy (fm__robust_release).
  * Returns at once when they exist. */
 fm_status fm__robust_prepare(fm_plan *plan);

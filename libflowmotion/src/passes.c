@@ -270,6 +270,46 @@ fm_status fm__pass_weights(fm_plan *p, cl_mem res, int loss, double cs, cl_mem w
     return FM_OK;
 }
 
+fm_status fm__pass_irls(fm_plan *p, const fm_field *f, const double T[3], const double omega[3],
+                        int mode, int loss, double cs, int full, cl_mem res, cl_mem wts,
+                        const float bracket[2], cl_mem sel, cl_mem counts, int64_t count[3],
+                        fm_moments *out)
+{
+    static const cl_int zero[4] = {0, 0, 0, 0}; /* outlives the enqueued write */
+    const cl_float4 t4 = {{(cl_float)T[0], (cl_float)T[1], (cl_float)T[2], 0}};
+    const cl_float4 w4 = {{(cl_float)omega[0], (cl_float)omega[1], (cl_float)omega[2], 0}};
+    const cl_int cm = mode, l = loss, fl = full;
+    const cl_float c = (cl_float)cs, lo = bracket ? bracket[0] : 0.f,
+                   hi = bracket ? bracket[1] : 0.f;
+    cl_kernel k = p->k_irls;
+    cl_uint a;
+    cl_int err = set_field_args(p, k, f, &a);
+    if (err == CL_SUCCESS)
+        err = FM_SET_ARGS(k, a, FM_KARG(t4), FM_KARG(w4), FM_KARG(cm), FM_KARG(p->xt),
+                          FM_KARG(p->xs), FM_KARG(p->yt), FM_KARG(p->ys), FM_KARG(res),
+                          FM_KARG(l), FM_KARG(c), FM_KARG(wts), FM_KARG(fl), FM_KARG(p->partial),
+                          FM_KARG(lo), FM_KARG(hi), FM_KARG(counts), FM_KARG(sel));
+    if (err == CL_SUCCESS && bracket)
+        err = clEnqueueWriteBuffer(p->queue, counts, CL_FALSE, 0, sizeof zero, zero, 0, NULL,
+                                   NULL);
+    if (err != CL_SUCCESS)
+        return fm__fail_cl(err, "setting the IRLS kernel's arguments");
+    double sum[FM_NMOM];
+    fm_status s = reduce(p, k, (size_t)p->height, FM_NMOM, sum, "running the IRLS pass");
+    if (s != FM_OK)
+        return s;
+    if (bracket) {
+        cl_int n[4];
+        err = clEnqueueReadBuffer(p->queue, counts, CL_TRUE, 0, sizeof n, n, 0, NULL, NULL);
+        if (err != CL_SUCCESS)
+            return fm__fail_cl(err, "reading the IRLS pass's counts");
+        for (int i = 0; i < 3; ++i)
+            count[i] = n[i];
+    }
+    fm__scale_sums(p, sum, out);
+    return FM_OK;
+}
+
 /* ---- constraints ---------------------------------------------------------- */
 fm_status fm__pass_constraints(fm_plan *p, const fm_field *f, double sigma_d, uint64_t seed,
                                int write_tau, double sum[FM_NCON])

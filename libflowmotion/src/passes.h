@@ -79,6 +79,17 @@ fm_status fm__pass_residuals(fm_plan *p, const fm_field *f, const double T[3],
  * cs = c sigma (enqueued; the next pass's read-back waits for it). */
 fm_status fm__pass_weights(fm_plan *p, cl_mem res, int loss, double cs, cl_mem wts);
 
+/* One IRLS step (fm_irls): the residuals of (T, Omega) in mode into res,
+ * their weights (loss, cs as fm__pass_weights) into wts and the weighted
+ * moments (every sum when full, else the translation-only ones) into
+ * *out. bracket non-NULL ({lo, hi}): also the counts of the |r| below lo,
+ * in [lo, hi) and not NaN into count[0..2] and the |r| in [lo, hi) into
+ * sel[0 .. count[1]) (any order; the caller reads them). */
+fm_status fm__pass_irls(fm_plan *p, const fm_field *f, const double T[3], const double omega[3],
+                        int mode, int loss, double cs, int full, cl_mem res, cl_mem wts,
+                        const float bracket[2], cl_mem sel, cl_mem counts, int64_t count[3],
+                        fm_moments *out);
+
 /* ---- constraints (kernels/constraints.cl) --------------------------------- */
 /* The FM_NCON sums of the constraint pass over the plan's grid ([EB] eq. 5;
  * the dense kernel when the spacing is 1), dithered with sigma_d

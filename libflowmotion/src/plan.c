@@ -386,11 +386,12 @@ void fm_plan_destroy(fm_plan *p)
 
 /* The robust buffers (residuals, weights, their host scratch) and kernels,
  * owned by the plan and made on the first robust call (robust.c, auto.c):
- * 4 floats + 1 byte a pixel on the host, 2 floats on the device; and the
+ * 4 floats + 1 byte a pixel on the host, 3 floats on the device; and the
  * tile scratch of the least-median starts (FM_TILES^2 tiles, ~0.3 MB). */
 fm_status fm__robust_prepare(fm_plan *p)
 {
-    if (p->res && p->wts && p->k_residuals && p->k_weights && p->k_moments_w && p->res_host &&
+    if (p->res && p->wts && p->sel && p->sel_counts && p->k_residuals && p->k_weights &&
+        p->k_moments_w && p->k_irls && p->res_host &&
         p->sample && p->inliers && p->tile_tm && p->tile_prep && p->tile_err && p->tile_usable)
         return FM_OK;
     /* a previous attempt may have failed half-way: start clean */
@@ -401,6 +402,11 @@ fm_status fm__robust_prepare(fm_plan *p)
     p->res = clCreateBuffer(p->ctx->cl, CL_MEM_READ_WRITE, npix * sizeof(float), NULL, &err);
     if (err == CL_SUCCESS)
         p->wts = clCreateBuffer(p->ctx->cl, CL_MEM_READ_WRITE, npix * sizeof(float), NULL, &err);
+    if (err == CL_SUCCESS)
+        p->sel = clCreateBuffer(p->ctx->cl, CL_MEM_READ_WRITE, npix * sizeof(float), NULL, &err);
+    if (err == CL_SUCCESS)
+        p->sel_counts = clCreateBuffer(p->ctx->cl, CL_MEM_READ_WRITE, 4 * sizeof(cl_int), NULL,
+                                       &err);
     if (err != CL_SUCCESS)
         s = fm__fail_cl(err, "allocating the robust buffers");
     if (s == FM_OK) {
@@ -409,6 +415,8 @@ fm_status fm__robust_prepare(fm_plan *p)
             p->k_weights = clCreateKernel(p->ctx->program, "fm_weights", &err);
         if (err == CL_SUCCESS)
             p->k_moments_w = clCreateKernel(p->ctx->program, "fm_moments_w", &err);
+        if (err == CL_SUCCESS)
+            p->k_irls = clCreateKernel(p->ctx->program, "fm_irls", &err);
         if (err != CL_SUCCESS)
             s = fm__fail_cl(err, "clCreateKernel (robust)");
     }
@@ -436,14 +444,20 @@ void fm__robust_release(fm_plan *p)
         clReleaseMemObject(p->res);
     if (p->wts)
         clReleaseMemObject(p->wts);
+    if (p->sel)
+        clReleaseMemObject(p->sel);
+    if (p->sel_counts)
+        clReleaseMemObject(p->sel_counts);
     if (p->k_residuals)
         clReleaseKernel(p->k_residuals);
     if (p->k_weights)
         clReleaseKernel(p->k_weights);
     if (p->k_moments_w)
         clReleaseKernel(p->k_moments_w);
-    p->res = p->wts = NULL;
-    p->k_residuals = p->k_weights = p->k_moments_w = NULL;
+    if (p->k_irls)
+        clReleaseKernel(p->k_irls);
+    p->res = p->wts = p->sel = p->sel_counts = NULL;
+    p->k_residuals = p->k_weights = p->k_moments_w = p->k_irls = NULL;
     robust_free_host(p);
 }
 

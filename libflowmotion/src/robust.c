@@ -19,8 +19,10 @@
  *    the Rayleigh median), weights from the M-estimator's weight function,
  *    weighted moments, and the model's solve again from the current motion
  *    (general: Newton from the current T; translation: the smallest
- *    eigenvector of the weighted G; rotation: the weighted eq. 70). Every
- *    pass runs on the device; the host finds the median and solves.
+ *    eigenvector of the weighted G; rotation: the weighted eq. 70). A step
+ *    is one device pass (residuals, weights and weighted moments, with the
+ *    scale of the step before: irls below); the host selects the median
+ *    from the few residuals near the last one, and solves.
  * 3. fm_plan_estimate_robust (estimate.c, from these pieces): bh-general, bh-translation and bh-rotation use
  *    the final weights directly; the other methods run on the pixels whose
  *    final weight is at least 0.5 (an inlier mask ANDed with the caller's
@@ -151,6 +153,19 @@ size_t fm__focus_mark(const fm_plan *p, const double T[3], double amin2, float *
     return out;
 }
 
+/* sigma from the median med of |r| for residual mode `mode` (below) */
+static double scale_of_median(const fm_plan *p, int mode, double med)
+{
+    const double sc = (mode & FM_RES_FLOW) ? med / 1.1774100225154747 : 1.4826 * med;
+    /* On noise-free flow the residuals of the right motion are float32
+     * rounding, ~1e-7 of the flow, and their median is smaller still: a scale
+     * from them would make the rounding of the larger flows an "outlier" (the
+     * IRLS kept 19-80% of a noise-free field). The floor keeps such
+     * residuals at weight ~1 (32 ulp of the rms flow: a real flow noise this
+     * small is below what float32 flow can carry anyway). */
+    return fmax(sc, p->scale_floor);
+}
+
 /* The residual scale sigma (per flow component, normalised units) from the
  * residuals in p->res_host: 1.4826 * median |r| (the MAD about zero) for the
  * 1-D residual across A T; for the length of the 2-D residual (mode
@@ -165,14 +180,7 @@ double fm__robust_scale(fm_plan *p, int mode, size_t *nvalid)
         *nvalid = n;
     if (n == 0)
         return 0;
-    const double sc = (mode & FM_RES_FLOW) ? med / 1.1774100225154747 : 1.4826 * med;
-    /* On noise-free flow the residuals of the right motion are float32
-     * rounding, ~1e-7 of the flow, and their median is smaller still: a scale
-     * from them would make the rounding of the larger flows an "outlier" (the
-     * IRLS kept 19-80% of a noise-free field). The floor keeps such
-     * residuals at weight ~1 (32 ulp of the rms flow: a real flow noise this
-     * small is below what float32 flow can carry anyway). */
-    return fmax(sc, p->scale_floor);
+    return scale_of_median(p, mode, med);
 }
 
 void fm__set_scale_floor(fm_plan *p, const fm_moments *m)
@@ -392,25 +400,84 @@ static fm_status model_solve(fm_plan *p, fm_model model, const fm_moments *mw, d
     return FM_OK;
 }
 
+/* a scale of 0 (an exact fit): a tiny one, so that any non-zero residual is
+ * an outlier */
+static double nonzero_scale(double scale)
+{
+    return scale > 0 ? scale : 1e-12;
+}
+
+/* The median of |r| of the residuals the last IRLS pass left in p->res, in
+ * *med: from the pass's bracket (count: below, in, valid) when it holds
+ * rank nvalid / 2 (the values in it, p->sel, then select the rank among
+ * them alone), else from all of p->res read back (fm__median_abs). The
+ * same value either way: the (nvalid / 2)-th smallest |r|. */
+static fm_status irls_median(fm_plan *p, const int64_t count[3], int have_bracket, double *med)
+{
+    const size_t npix = (size_t)p->width * p->height;
+    if (have_bracket) {
+        const int64_t k = count[2] / 2;
+        if (count[2] == 0) {
+            *med = 0;
+            return FM_OK;
+        }
+        if (k >= count[0] && k < count[0] + count[1]) {
+            const cl_int err = clEnqueueReadBuffer(p->queue, p->sel, CL_TRUE, 0,
+                                                   (size_t)count[1] * sizeof(float), p->sample,
+                                                   0, NULL, NULL);
+            if (err != CL_SUCCESS)
+                return fm__fail_cl(err, "reading the residuals of the median's bracket");
+            *med = fm__select_kth(p->sample, (size_t)count[1], (size_t)(k - count[0]));
+            return FM_OK;
+        }
+    }
+    const cl_int err = clEnqueueReadBuffer(p->queue, p->res, CL_TRUE, 0, npix * sizeof(float),
+                                           p->res_host, 0, NULL, NULL);
+    if (err != CL_SUCCESS)
+        return fm__fail_cl(err, "reading the robust residuals");
+    size_t n;
+    *med = fm__median_abs(p->res_host, npix, p->sample, &n);
+    return FM_OK;
+}
+
 /* IRLS for one model from fit->T, fit->omega; leaves the final weights in
- * p->wts, their moments in fit->mw and the final residual scale. */
+ * p->wts, their moments in fit->mw and the final residual scale. Each step
+ * is one pass (fm__pass_irls: residuals, weights, weighted moments) whose
+ * weights take the scale of the previous step's residuals: one step
+ * behind, where separate passes took the median of the current residuals
+ * first. The fixed point is the same (there the two scales agree). The
+ * pass also gathers the residuals within a factor of the last median (three
+ * times its last relative change, 1.005-1.1), from which the host selects
+ * the new median exactly (irls_median; a few per cent of the pixels read
+ * back instead of all, and all only when the median left the bracket: at
+ * 640 x 480 the full median was a third of a robust estimate's time). The translation
+ * model's steps need only n and G of the moments. */
+#define FM_BRACKET_MIN 1.005
+#define FM_BRACKET_MAX 1.1
 static fm_status irls(fm_plan *p, fm_model model, fm_robust loss, int max_it, double tol,
                       fm_rfit *fit)
 {
     const int mode = fm__residual_mode(model);
     const double zero[3] = {0, 0, 0};
     double *T = fit->T, *w = fit->omega;
-    fm_status s = FM_OK;
+    const double *wr = model == FM_MODEL_TRANSLATION ? zero : w; /* Omega of the residual */
+    const double c = fm__loss_constant(loss);
+    fm_status s = fm__residuals(p, T, wr, mode);
+    if (s != FM_OK)
+        return s;
+    size_t nv;
+    double med = fm__median_abs(p->res_host, (size_t)p->width * p->height, p->sample, &nv);
+    double width = FM_BRACKET_MAX; /* the bracket's factor */
     int it;
     for (it = 0; it < max_it; ++it) {
-        if ((s = fm__residuals(p, T, model == FM_MODEL_TRANSLATION ? zero : w, mode)) != FM_OK)
-            return s;
-        size_t nv;
-        double scale = fm__robust_scale(p, mode, &nv);
-        if (!(scale > 0))
-            scale = 1e-12; /* an exact fit: any non-zero residual is an outlier */
-        if ((s = fm__weights(p, loss, fm__loss_constant(loss) * scale)) != FM_OK ||
-            (s = fm__weighted_moments(p, &fit->mw)) != FM_OK)
+        const double scale = nonzero_scale(nv > 0 ? scale_of_median(p, mode, med) : 0);
+        const float bracket[2] = {(float)(med / width), (float)(med * width)};
+        int64_t count[3] = {0, 0, 0};
+        const int use_bracket = med > 0 && isfinite(bracket[1]);
+        if ((s = fm__pass_irls(p, &p->field, T, wr, mode, loss, c * scale,
+                               model != FM_MODEL_TRANSLATION, p->res, p->wts,
+                               use_bracket ? bracket : NULL, p->sel, p->sel_counts, count,
+                               &fit->mw)) != FM_OK)
             return s;
         const double T0[3] = {T[0], T[1], T[2]}, w0[3] = {w[0], w[1], w[2]};
         if ((s = model_solve(p, model, &fit->mw, T, w, &fit->E, &fit->evals, &fit->conv)) !=
@@ -425,24 +492,27 @@ static fm_status irls(fm_plan *p, fm_model model, fm_robust loss, int max_it, do
             change = 1 - fabs(T[0] * T0[0] + T[1] * T0[1] + T[2] * T0[2]);
             change = change < 0.5 * tol * tol ? 0 : 1; /* angle below tol (rad) */
         }
+        /* the median of the residuals at (T0, w0), for the next step; the
+         * next bracket three times as wide as this step's change */
+        const double med0 = med;
+        if ((s = irls_median(p, count, use_bracket, &med)) != FM_OK)
+            return s;
+        nv = use_bracket ? (size_t)count[2] : nv;
         if (change == 0) {
             ++it;
             fit->irls_conv = 1;
             break;
         }
+        const double rel = med0 > 0 ? 3 * fabs(med / med0 - 1) : FM_BRACKET_MAX - 1;
+        width = 1 + fmin(fmax(rel, FM_BRACKET_MIN - 1), FM_BRACKET_MAX - 1);
     }
     fit->iterations += it;
-    /* final weights for the result */
-    if ((s = fm__residuals(p, T, model == FM_MODEL_TRANSLATION ? zero : w, mode)) != FM_OK)
-        return s;
-    size_t nv;
-    double scale = fm__robust_scale(p, mode, &nv);
-    if (!(scale > 0))
-        scale = 1e-12;
-    fit->scale = scale;
-    if ((s = fm__weights(p, loss, fm__loss_constant(loss) * scale)) != FM_OK)
-        return s;
-    return fm__weighted_moments(p, &fit->mw);
+    /* final weights for the result: at the final T with the scale of the
+     * last step's residuals (one step behind as in the loop; on
+     * convergence that step's T is within tol of the final one) */
+    fit->scale = nonzero_scale(nv > 0 ? scale_of_median(p, mode, med) : 0);
+    return fm__pass_irls(p, &p->field, T, wr, mode, loss, c * fit->scale, 1, p->res, p->wts, NULL,
+                         p->sel, p->sel_counts, NULL, &fit->mw);
 }
 
 fm_status fm__robust_fit(fm_plan *p, const fm_tiles *t, const fm_moments *all, fm_model model,

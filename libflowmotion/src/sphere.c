@@ -188,11 +188,23 @@ fm_status fm__lattice_starts(fm_sphere_fn f, void *ctx, int grid, fm_lattice_poi
     *evals = n;
     if (nfin == 0)
         return FM_OK;
-    qsort(pts, (size_t)nfin, sizeof *pts, by_error);
-    const double sep = cos(10.0 * FM_PI / 180);
     int nstart_max = grid / 160;
     nstart_max = nstart_max < 1 ? 1
                : nstart_max > FM_LATTICE_MAX_STARTS ? FM_LATTICE_MAX_STARTS : nstart_max;
+    if (nstart_max == 1) {
+        /* one start: the first of the sorted order (by_error's, a total
+         * order) without the sort, which was a tenth of a robust
+         * bh-general's time (120 least-median hypotheses of 300 points) */
+        int b = 0;
+        for (int k = 1; k < nfin; ++k)
+            if (by_error(&pts[k], &pts[b]) < 0)
+                b = k;
+        fm__lattice_dir(pts[b].i, grid, neq, starts[0]);
+        *nstarts = 1;
+        return FM_OK;
+    }
+    qsort(pts, (size_t)nfin, sizeof *pts, by_error);
+    const double sep = cos(10.0 * FM_PI / 180);
     int ns = 0;
     for (int k = 0; k < nfin && ns < nstart_max; ++k) {
         double P[3];
