@@ -205,7 +205,9 @@ inline void fm_bracket_row(__global const float *rrow, int width, float lo, floa
     for (int i = 0; i < wv; i += 8) {
         const float8 a = fabs(vload8(0, rrow + i));
         const int8 in = isgreaterequal(a, (float8)lo) & isless(a, (float8)hi);
-        if (any(in)) {
+        const int4 in4 = in.lo | in.hi;
+        const int2 in2 = in4.lo | in4.hi;
+        if ((in2.x | in2.y) != 0) { /* any(in), folded: PoCL's any() branched per lane */
             float av[8];
             int iv[8];
             vstore8(a, 0, av);

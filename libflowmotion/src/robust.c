@@ -440,6 +440,28 @@ static fm_status irls_median(fm_plan *p, const int64_t count[3], int have_bracke
     return FM_OK;
 }
 
+/* The step below which the IRLS of a model with T stops: 1% of a rough
+ * angular error of T, sqrt(E / (n lambda_2)) rad (E the weighted objective
+ * at the step's solution, lambda_2 the middle eigenvalue of the weighted G,
+ * n the weights' sum: [BH] eq. 38's perturbation with the residual's
+ * variance E / n; for general motion lambda_2 also holds the rotation's
+ * flow, so the error is underestimated, on the safe side), at most
+ * FM_IRLS_TOL_MAX rad. The steps shrink geometrically, so the fixed point
+ * is about one step away: far inside the estimate's own error, where the
+ * fixed 1.4e-7 rad of estimate.c took 11 steps for robust bh-translation
+ * at 640 x 480 (8 at 1e-5). 0 when the numbers are not usable. */
+#define FM_IRLS_TOL_MAX 1e-5
+static double step_tol(const fm_moments *mw, double E)
+{
+    double G[9], vals[3], vecs[9];
+    fm__sym3_unpack(mw->G, G);
+    if (!(mw->geom[0] > 0) || !(E >= 0) || fm__sym3_eigen(G, vals, vecs) != FM_OK ||
+        !(vals[1] > 0))
+        return 0;
+    const double sd = sqrt(E / (mw->geom[0] * vals[1]));
+    return isfinite(sd) ? fmin(0.01 * sd, FM_IRLS_TOL_MAX) : 0;
+}
+
 /* IRLS for one model from fit->T, fit->omega; leaves the final weights in
  * p->wts, their moments in fit->mw and the final residual scale. Each step
  * is one pass (fm__pass_irls: residuals, weights, weighted moments) whose
@@ -473,7 +495,8 @@ static fm_status irls(fm_plan *p, fm_model model, fm_robust loss, int max_it, do
         const double scale = nonzero_scale(nv > 0 ? scale_of_median(p, mode, med) : 0);
         const float bracket[2] = {(float)(med / width), (float)(med * width)};
         int64_t count[3] = {0, 0, 0};
-        const int use_bracket = med > 0 && isfinite(bracket[1]);
+        /* step 0's residuals are those of the start, whose median is known */
+        const int use_bracket = it > 0 && med > 0 && isfinite(bracket[1]);
         if ((s = fm__pass_irls(p, &p->field, T, wr, mode, loss, c * scale,
                                model != FM_MODEL_TRANSLATION, p->res, p->wts,
                                use_bracket ? bracket : NULL, p->sel, p->sel_counts, count,
@@ -489,13 +512,14 @@ static fm_status irls(fm_plan *p, fm_model model, fm_robust loss, int max_it, do
             const double mag = fmax(fabs(w[0]), fmax(fabs(w[1]), fabs(w[2])));
             change = d <= tol * mag || d == 0 ? 0 : 1;
         } else {
+            const double t = fmax(tol, step_tol(&fit->mw, fit->E));
             change = 1 - fabs(T[0] * T0[0] + T[1] * T0[1] + T[2] * T0[2]);
-            change = change < 0.5 * tol * tol ? 0 : 1; /* angle below tol (rad) */
+            change = change < 0.5 * t * t ? 0 : 1; /* angle below t (rad) */
         }
         /* the median of the residuals at (T0, w0), for the next step; the
          * next bracket three times as wide as this step's change */
         const double med0 = med;
-        if ((s = irls_median(p, count, use_bracket, &med)) != FM_OK)
+        if (it > 0 && (s = irls_median(p, count, use_bracket, &med)) != FM_OK)
             return s;
         nv = use_bracket ? (size_t)count[2] : nv;
         if (change == 0) {
@@ -503,7 +527,7 @@ static fm_status irls(fm_plan *p, fm_model model, fm_robust loss, int max_it, do
             fit->irls_conv = 1;
             break;
         }
-        const double rel = med0 > 0 ? 3 * fabs(med / med0 - 1) : FM_BRACKET_MAX - 1;
+        const double rel = it > 0 && med0 > 0 ? 3 * fabs(med / med0 - 1) : FM_BRACKET_MAX - 1;
         width = 1 + fmin(fmax(rel, FM_BRACKET_MIN - 1), FM_BRACKET_MAX - 1);
     }
     fit->iterations += it;
