@@ -113,6 +113,10 @@ struct fm_plan {
     cl_mem cov_res, taus;
     float *tau_host, *con_r, *con_w, *con_sel;
     uint8_t *con_keep; /* robust subspace: the constraints the Tukey pass kept */
+    /* each constraint's noise matrix at its centre (subspace.c con_noise:
+     * entries 00 02 11 12 22 of eq. 7 for one pixel), filled on first use */
+    double *con_noise;
+    int con_noise_ready;
     int32_t cov_row_step; /* fm_jacobian: the sums from every n-th row */
     int32_t lag_row_step; /* fm_lagcorr: every n-th row */
     /* subspace constraint grid ([EB] section 2.2) */

@@ -287,10 +287,13 @@ fm_status fm_plan_create(fm_context *ctx, int32_t width, int32_t height,
     p->con_w = malloc(ncon * sizeof(float));
     p->con_sel = malloc(ncon * sizeof(float));
     p->con_keep = malloc(ncon);
+    p->con_noise = malloc(ncon * 5 * sizeof(double));
+    p->con_noise_ready = 0;
     /* the direction search's lattice (fm__general_fit, sphere.c) */
     p->lattice = malloc((size_t)(FM_LATTICE_MAX_GRID + fm__lattice_neq(FM_LATTICE_MAX_GRID)) *
                         sizeof *p->lattice);
-    if (!p->tau_host || !p->con_r || !p->con_w || !p->con_sel || !p->con_keep || !p->lattice) {
+    if (!p->tau_host || !p->con_r || !p->con_w || !p->con_sel || !p->con_keep || !p->con_noise ||
+        !p->lattice) {
         s = fm__fail(FM_ERR_OUT_OF_MEMORY, "fm_plan_create: out of host memory");
         goto fail;
     }
@@ -347,6 +350,7 @@ static void free_plan_memory(fm_plan *p)
     free(p->con_w);
     free(p->con_sel);
     free(p->con_keep);
+    free(p->con_noise);
     free(p->lattice);
     fm__context_release(p->ctx);
     free(p);

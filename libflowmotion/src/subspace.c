@@ -196,6 +196,38 @@ static double con_residual(const fm_plan *p, size_t j, const double T[3], double
     return (t[0] * T[0] + t[1] * T[1] + t[2] * T[2]) / sqrt(*tmj);
 }
 
+/* con_residual's value alone, from the plan's table of the noise matrices
+ * (filled here on first use: they depend on the plan's geometry only). The
+ * same operations in the same order as quad3 of noise_matrix_at, less the
+ * products with its zero entries 01 and 10, so the same bits; the least-
+ * median search over the constraints (200 directions x every constraint)
+ * was a quarter of a robust subspace estimate's time building the matrix
+ * again for each. */
+static double con_residual_r(fm_plan *p, size_t j, const double T[3])
+{
+    if (!p->con_noise_ready) {
+        for (size_t c = 0; c < (size_t)p->ncx * p->ncy; ++c) {
+            double x, y, M[9];
+            centre_of(p, c, &x, &y);
+            noise_matrix_at(p, x, y, M);
+            double *e = p->con_noise + 5 * c;
+            e[0] = M[0]; e[1] = M[2]; e[2] = M[4]; e[3] = M[5]; e[4] = M[8];
+        }
+        p->con_noise_ready = 1;
+    }
+    const double *e = p->con_noise + 5 * j;
+    double q = 0;
+    q += T[0] * e[0] * T[0];
+    q += T[0] * e[1] * T[2];
+    q += T[1] * e[2] * T[1];
+    q += T[1] * e[3] * T[2];
+    q += T[2] * e[1] * T[0];
+    q += T[2] * e[3] * T[1];
+    q += T[2] * e[4] * T[2];
+    const float *t = p->tau_host + 4 * j;
+    return (t[0] * T[0] + t[1] * T[1] + t[2] * T[2]) / sqrt(q);
+}
+
 /* ---- the block check of a constraint covariance (issue 11) -------------
  * The covariances below assume the constraint errors are noise with the
  * variance of eq. 7, correlated only between neighbours (kappa_c). On
@@ -791,8 +823,7 @@ static void reweight(fm_plan *p, fm_robust loss, const double T[3], const uint8_
         p->con_r[j] = NAN;
         if (!(t[3] > 0) || (keep && !keep[j]))
             continue;
-        double Mj[9], tmj;
-        const double r = con_residual(p, j, T, Mj, &tmj);
+        const double r = con_residual_r(p, j, T);
         p->con_r[j] = (float)r;
         p->con_sel[m++] = (float)fabs(r);
     }
@@ -835,8 +866,7 @@ static double median_residual(fm_plan *p, const double T[3])
         const float *t = p->tau_host + 4 * j;
         if (!(t[3] > 0))
             continue;
-        double Mj[9], tmj;
-        p->con_sel[m++] = (float)fabs(con_residual(p, j, T, Mj, &tmj));
+        p->con_sel[m++] = (float)fabs(con_residual_r(p, j, T));
     }
     return m ? fm__select_kth(p->con_sel, m, m / 2) : HUGE_VAL;
 }
