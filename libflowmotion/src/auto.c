@@ -310,16 +310,23 @@ static fm_status m_estimator_correction(fm_plan *p, fm_motion *out)
     return FM_OK;
 }
 
+/* the residual mode of depth_model_weights */
+static int depth_model_mode(const auto_cfg *cfg, int final)
+{
+    return final && cfg->depth_pos ? FM_RES_DEPTH_POSITIVE : 0;
+}
+
 /* weights of a depth model at (T, Omega) with scale sigma into p->wts:
- * Tukey's, or the hard inlier set; positive depth only if asked */
-static fm_status depth_model_weights(fm_plan *p, fm_model model, const double T[3],
-                                     const double w[3], double sigma, const auto_cfg *cfg,
-                                     int final)
+ * Tukey's, or the hard inlier set; positive depth only if asked. have_res:
+ * p->res and p->res_host already hold the residuals of (T, Omega) in the
+ * mode depth_model_mode gives (refine_depth_model's, just made). */
+static fm_status depth_model_weights_ex(fm_plan *p, fm_model model, const double T[3],
+                                        const double w[3], double sigma, const auto_cfg *cfg,
+                                        int final, int have_res)
 {
     const double zero[3] = {0, 0, 0};
     const double *om = model == FM_MODEL_TRANSLATION ? zero : w;
-    const int mode = final && cfg->depth_pos ? FM_RES_DEPTH_POSITIVE : 0;
-    fm_status s = fm__residuals(p, T, om, mode);
+    fm_status s = have_res ? FM_OK : fm__residuals(p, T, om, depth_model_mode(cfg, final));
     if (s != FM_OK)
         return s;
     /* the disc about the focus of expansion of T left out, as bh-ml2 does
@@ -344,6 +351,13 @@ static fm_status depth_model_weights(fm_plan *p, fm_model model, const double T[
     if (final && cfg->final_sel == 2)
         return fm__weights(p, FM_LOSS_HARD, c * sigma);
     return fm__weights(p, FM_ROBUST_TUKEY, c * sigma);
+}
+
+static fm_status depth_model_weights(fm_plan *p, fm_model model, const double T[3],
+                                     const double w[3], double sigma, const auto_cfg *cfg,
+                                     int final)
+{
+    return depth_model_weights_ex(p, model, T, w, sigma, cfg, final, 0);
 }
 
 /* 1.4826 MAD of a depth model's residual across A T at (T, Omega) */
@@ -621,7 +635,11 @@ static fm_status refine_depth_model(fm_plan *p, fm_model model, double T[3], dou
         double sc = fm__robust_scale(p, 0, NULL);
         if (!(sc > 0))
             sc = sigma > 0 ? sigma : 1e-12;
-        if ((s = depth_model_weights(p, model, T, w, sc, cfg, final)) != FM_OK)
+        /* the residuals just made serve the weights when their mode is the
+         * weights' (one pass fewer a round) */
+        if ((s = depth_model_weights_ex(p, model, T, w, sc, cfg, final,
+                                        depth_model_mode(cfg, final) == 0 &&
+                                            (solve || model == FM_MODEL_TRANSLATION))) != FM_OK)
             return s;
         const double T0[3] = {T[0], T[1], T[2]};
         /* quick 1: every n-th row only (the model choice and the twin search

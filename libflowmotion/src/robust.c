@@ -134,13 +134,45 @@ fm_status fm__focus_bound_ml2(fm_plan *p, const fm_moments *m, const double T[3]
     return fm__focus_bound(p, T, omega, fm__robust_scale(p, 0, NULL), amin2);
 }
 
+/* The columns [*c0, *c1) of a row outside which no pixel of the disc can
+ * lie: |a| = |-T0 + x T2| < sqrt(amin2) needs x within sqrt(amin2) / |T2| of
+ * T0 / T2; the range is widened by two columns and a relative 1e-9 so that
+ * the rounding of this bound never drops a pixel the exact test takes (the
+ * test itself is made on every column inside: a is rounded within ~1e-16
+ * (1 + |x|), far below two columns while |T2| >= 1e-6). The whole row for
+ * a smaller |T2| (a lateral T, whose disc is a band anyway). */
+static void focus_columns(const fm_plan *p, const double T[3], double amin2, int *c0, int *c1)
+{
+    *c0 = 0;
+    *c1 = p->width;
+    if (!(fabs(T[2]) >= 1e-6))
+        return;
+    const double half = sqrt(amin2) / fabs(T[2]) * (1 + 1e-9), mid = T[0] / T[2];
+    if (!isfinite(half) || !isfinite(mid))
+        return;
+    const double lo = (mid - half) * p->camera.fx + p->camera.cx - 2,
+                 hi = (mid + half) * p->camera.fx + p->camera.cx + 2;
+    if (lo > *c0)
+        *c0 = lo < p->width ? (int)lo : p->width;
+    if (hi < *c1)
+        *c1 = hi > *c0 ? (int)hi + 1 : *c0;
+}
+
 size_t fm__focus_mark(const fm_plan *p, const double T[3], double amin2, float *img, int how)
 {
     size_t out = 0;
+    /* only the columns that can hold the disc are tested (a pixel outside
+     * has weight 1 and keeps its residual): the disc is at most a quarter
+     * of the image, a full scan was 6% of auto's time at 640 x 480 */
+    int cb = 0, ce = p->width;
+    if (how != FM_FOCUS_WEIGHTS || !img)
+        focus_columns(p, T, amin2, &cb, &ce);
     for (int r = 0; r < p->height; ++r) {
         const double y = (r - p->camera.cy) / p->camera.fy, b = -T[1] + y * T[2];
         float *d = img ? img + (size_t)r * p->width : NULL;
-        for (int c = 0; c < p->width; ++c) {
+        if (!(b * b < amin2) && !(d && how == FM_FOCUS_WEIGHTS))
+            continue; /* a^2 + b^2 >= b^2: no pixel of this row is in */
+        for (int c = cb; c < ce; ++c) {
             const double a = -T[0] + (c - p->camera.cx) / p->camera.fx * T[2];
             const int in = a * a + b * b < amin2;
             out += in;
