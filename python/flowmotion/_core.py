@@ -445,6 +445,50 @@ class Motion:
 
     @classmethod
     def _from_c(cls, m, method):
+        """The Motion of one fm_motion (a pointer, or an element of an array)."""
+        ptr = m if ffi.typeof(m).kind == "pointer" else ffi.addressof(m)
+        return cls._from_c_many(ptr, 1, method)[0]
+
+    @classmethod
+    def _from_c_many(cls, out, n, method):
+        """The Motions of the n fm_motion at out, read as one numpy record array
+        (_MOTION_DTYPE, the struct's layout from cffi): each array of a Motion
+        is a row of one array of the batch, each number a Python number. Per
+        field this is ~1/5 of reading every number through cffi, which was a
+        third of a batched bh-translation's time at 320 x 240."""
+        if n == 0:
+            return []
+        rec = np.frombuffer(ffi.buffer(out, n * _MOTION_SIZE), dtype=_MOTION_DTYPE)
+        T, omega = rec["T"].copy(), rec["omega"].copy()
+        evals, evecs = rec["eigenvalues"].copy(), rec["eigenvectors"].reshape(n, 3, 3).copy()
+        cov = rec["cov"].reshape(n, 5, 5).copy()
+        tangent = rec["tangent"].reshape(n, 2, 3).copy().transpose(0, 2, 1)
+        has_cov = ~np.isnan(rec["cov"][:, 0])
+        col = {k: rec[k].tolist() for k in (
+            "condition", "residual", "n_valid", "iterations", "flags", "n_constraints",
+            "sigma_n", "translation_evidence", "model", "T_sigma_deg", "sigma_px", "kappa",
+            "pixel_check", "n_alternatives")}
+        out_list = []
+        for i in range(n):
+            alts = cls._alternatives(out[i], method) if col["n_alternatives"][i] > 0 else ()
+            # option covariance=False: not computed (NaN in fm_motion) -> None
+            c = bool(has_cov[i])
+            out_list.append(cls(
+                T=T[i], omega=omega[i], eigenvalues=evals[i], eigenvectors=evecs[i],
+                condition=col["condition"][i], residual=col["residual"][i],
+                n_valid=col["n_valid"][i], method=method, iterations=col["iterations"][i],
+                flags=col["flags"][i], n_constraints=col["n_constraints"][i],
+                sigma_n=col["sigma_n"][i],
+                translation_evidence=col["translation_evidence"][i],
+                model=_MODEL_NAMES.get(col["model"][i]) or _model_name(col["model"][i]),
+                cov=cov[i] if c else None, tangent=tangent[i] if c else None,
+                T_sigma_deg=col["T_sigma_deg"][i], sigma_px=col["sigma_px"][i],
+                kappa=col["kappa"][i], pixel_check=col["pixel_check"][i],
+                alternatives=alts))
+        return out_list
+
+    @classmethod
+    def _alternatives(cls, m, method):
         alts = []
         for i in range(min(int(m.n_alternatives), int(lib.FM_MAX_ALTERNATIVES))):
             a = m.alternatives[i]
@@ -459,18 +503,7 @@ class Motion:
                                                         lib.FM_MODEL_GENERAL) else 0) |
                 (lib.FM_FLAG_HAS_OMEGA if a.model in (lib.FM_MODEL_ROTATION,
                                                       lib.FM_MODEL_GENERAL) else 0)))
-        return cls(
-            T=_vec(m.T, 3), omega=_vec(m.omega, 3), eigenvalues=_vec(m.eigenvalues, 3),
-            eigenvectors=_vec(m.eigenvectors, 9).reshape(3, 3), condition=float(m.condition),
-            residual=float(m.residual), n_valid=int(m.n_valid), method=method,
-            iterations=int(m.iterations), flags=int(m.flags),
-            n_constraints=int(m.n_constraints), sigma_n=float(m.sigma_n),
-            translation_evidence=float(m.translation_evidence), model=_model_name(m.model),
-            # option covariance=False: not computed (NaN in fm_motion) -> None
-            cov=None if math.isnan(m.cov[0]) else _vec(m.cov, 25).reshape(5, 5),
-            tangent=None if math.isnan(m.cov[0]) else _vec(m.tangent, 6).reshape(2, 3).T,
-            T_sigma_deg=float(m.T_sigma_deg), sigma_px=float(m.sigma_px),
-            kappa=float(m.kappa), pixel_check=float(m.pixel_check), alternatives=tuple(alts))
+        return tuple(alts)
 
     def _to_c(self):
         T = _vector3("motion.T", self.T)
@@ -491,6 +524,33 @@ class Motion:
 def _model_name(model) -> str:
     name = lib.fm_model_name(model)
     return "unknown" if name == ffi.NULL else ffi.string(name).decode()
+
+
+_MODEL_NAMES = {int(getattr(lib, n)): _model_name(getattr(lib, n)) for n in
+                ("FM_MODEL_NONE", "FM_MODEL_ROTATION", "FM_MODEL_TRANSLATION", "FM_MODEL_GENERAL")}
+
+
+def _motion_dtype():
+    """fm_motion's fields that a Motion takes, as a numpy record type at the
+    offsets cffi gives (the rest of the struct is skipped)."""
+    ints = {1: "u1", 2: "i2", 4: "i4", 8: "i8"}
+    fields = [("T", "f8", 3), ("omega", "f8", 3), ("eigenvalues", "f8", 3),
+              ("eigenvectors", "f8", 9), ("condition", "f8", 0), ("residual", "f8", 0),
+              ("n_valid", "i8", 0), ("n_constraints", "i8", 0), ("sigma_n", "f8", 0),
+              ("translation_evidence", "f8", 0), ("iterations", "i4", 0),
+              ("model", ints[ffi.sizeof("fm_model")], 0), ("cov", "f8", 25),
+              ("tangent", "f8", 6), ("T_sigma_deg", "f8", 0), ("sigma_px", "f8", 0),
+              ("kappa", "f8", 0), ("pixel_check", "f8", 0), ("n_alternatives", "i4", 0),
+              ("flags", "u4", 0)]
+    return np.dtype({
+        "names": [f[0] for f in fields],
+        "formats": [np.dtype((f[1], (f[2],))) if f[2] else np.dtype(f[1]) for f in fields],
+        "offsets": [ffi.offsetof("fm_motion", f[0]) for f in fields],
+        "itemsize": ffi.sizeof("fm_motion")}).newbyteorder("=")
+
+
+_MOTION_DTYPE = _motion_dtype()
+_MOTION_SIZE = ffi.sizeof("fm_motion")
 
 
 def _vector3(name, value):
@@ -1158,7 +1218,7 @@ class Plan(_ContextChild):
                         except Exception as exc:
                             _renumber(exc, start)
                             positioned = failure = exc
-                        results.extend(Motion._from_c(out[i], method) for i in range(done[0]))
+                        results.extend(Motion._from_c_many(out, int(done[0]), method))
                 if failure is not None:
                     failure.index = len(results)
                     failure.completed = list(results)
