@@ -89,20 +89,25 @@ static void general_prepare(const fm_moments *m, general_sums *gs)
 /* E(T) for unit T, and the minimising Omega; returns 0 if H is singular */
 static int general_eval(const general_sums *gs, const double T[3], double *E, double omega[3])
 {
-    double H[9] = {0}, b[3] = {0}, tGt = 0;
+    double H[9] = {0}, b[3] = {0}, tGt = 0, tt[3][3];
     for (int i = 0; i < 3; ++i)
         for (int j = 0; j < 3; ++j)
             tGt += T[i] * gs->G[i * 3 + j] * T[j];
+    for (int c = 0; c < 3; ++c)
+        for (int d = 0; d < 3; ++d)
+            tt[c][d] = T[c] * T[d];
     for (int a = 0; a < 3; ++a)
         for (int c = 0; c < 3; ++c)
             for (int d = 0; d < 3; ++d)
-                b[a] += T[c] * T[d] * gs->QK[c][a][d];
+                b[a] += tt[c][d] * gs->QK[c][a][d];
+    /* the lower triangle of H only: the factorisation below reads no other
+     * entry (the host's lattice searches evaluate E thousands of times) */
     for (int a = 0; a < 3; ++a)
-        for (int bb = 0; bb < 3; ++bb) {
+        for (int bb = 0; bb <= a; ++bb) {
             double s = 0;
             for (int c = 0; c < 3; ++c)
                 for (int d = 0; d < 3; ++d)
-                    s += T[c] * T[d] * gs->KK[a][c][bb][d];
+                    s += tt[c][d] * gs->KK[a][c][bb][d];
             H[a * 3 + bb] = s;
         }
     /* E = T^T G T - b^T H^-1 b by the Cholesky factor H = L L^T:
@@ -224,10 +229,13 @@ size_t fm__general_region_size(void) { return sizeof(general_sums); }
 double fm__general_region_error(const void *buf, const double T[3], const double w[3])
 {
     const general_sums *gs = (const general_sums *)buf;
-    double tGt = 0, bw = 0, wHw = 0;
+    double tGt = 0, bw = 0, wHw = 0, tt[3][3];
     for (int i = 0; i < 3; ++i)
         for (int j = 0; j < 3; ++j)
             tGt += T[i] * gs->G[i * 3 + j] * T[j];
+    for (int c = 0; c < 3; ++c) /* T_c T_d once (the same products as inline) */
+        for (int d = 0; d < 3; ++d)
+            tt[c][d] = T[c] * T[d];
     for (int a = 0; a < 3; ++a)
         for (int c = 0; c < 3; ++c)
             for (int d = 0; d < 3; ++d)
@@ -237,7 +245,7 @@ double fm__general_region_error(const void *buf, const double T[3], const double
             double h = 0;
             for (int c = 0; c < 3; ++c)
                 for (int d = 0; d < 3; ++d)
-                    h += T[c] * T[d] * gs->KK[a][c][b][d];
+                    h += tt[c][d] * gs->KK[a][c][b][d];
             wHw += w[a] * h * w[b];
         }
     return tGt - 2 * bw + wHw;
