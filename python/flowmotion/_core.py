@@ -468,12 +468,19 @@ class Motion:
             "condition", "residual", "n_valid", "iterations", "flags", "n_constraints",
             "sigma_n", "translation_evidence", "model", "T_sigma_deg", "sigma_px", "kappa",
             "pixel_check", "n_alternatives")}
+        # Each Motion's fields set straight into its __dict__ (all of them, the
+        # defaults first): the values already have the types __init__ would
+        # give, and its 25 keyword arguments were 2/3 of this conversion.
         out_list = []
+        new = object.__new__
         for i in range(n):
             alts = cls._alternatives(out[i], method) if col["n_alternatives"][i] > 0 else ()
             # option covariance=False: not computed (NaN in fm_motion) -> None
             c = bool(has_cov[i])
-            out_list.append(cls(
+            m = new(cls)
+            d = m.__dict__
+            d.update(_MOTION_DEFAULTS)
+            d.update(
                 T=T[i], omega=omega[i], eigenvalues=evals[i], eigenvectors=evecs[i],
                 condition=col["condition"][i], residual=col["residual"][i],
                 n_valid=col["n_valid"][i], method=method, iterations=col["iterations"][i],
@@ -484,7 +491,8 @@ class Motion:
                 cov=cov[i] if c else None, tangent=tangent[i] if c else None,
                 T_sigma_deg=col["T_sigma_deg"][i], sigma_px=col["sigma_px"][i],
                 kappa=col["kappa"][i], pixel_check=col["pixel_check"][i],
-                alternatives=alts))
+                alternatives=alts)
+            out_list.append(m)
         return out_list
 
     @classmethod
@@ -550,6 +558,9 @@ def _motion_dtype():
 
 
 _MOTION_DTYPE = _motion_dtype()
+# every field of Motion with a default (the others are always given)
+_MOTION_DEFAULTS = {f.name: f.default for f in dataclasses.fields(Motion)
+                    if f.default is not dataclasses.MISSING}
 _MOTION_SIZE = ffi.sizeof("fm_motion")
 
 
