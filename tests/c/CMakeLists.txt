@@ -17,6 +17,17 @@ target_compile_definitions(test_select PRIVATE CL_TARGET_OPENCL_VERSION=120)
 target_link_libraries(test_select PRIVATE OpenCL::OpenCL m)
 add_test(NAME c_select COMMAND test_select)
 
+# The one-pass IRLS step of the robust fits (kernels/robust.cl fm_irls)
+# against the three passes it replaces, bit for bit (internal: the static
+# library and src/'s headers).
+add_executable(test_irls_pass test_irls_pass.c)
+target_link_libraries(test_irls_pass PRIVATE flowmotion_static m)
+target_include_directories(test_irls_pass PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}
+                                                  ${PROJECT_SOURCE_DIR}/libflowmotion/src
+                                                  ${PROJECT_SOURCE_DIR}/libflowmotion/include)
+target_compile_definitions(test_irls_pass PRIVATE CL_TARGET_OPENCL_VERSION=120)
+add_test(NAME c_irls_pass COMMAND test_irls_pass)
+
 # Hardening (issue 7): long runs, threads, driver faults. test_soak takes
 # counts (ESTIMATES CONTEXTS ROUNDS); ctest runs a short copy, the full
 # 100000 / 1000 / 300 run is scripts/harden.sh's. The fault tests interpose
