@@ -149,28 +149,26 @@ inline float fm_weight1(float r, int loss, float cs)
     return w;
 }
 
+/* the weights of res[0..n) into wts[0..n): eight at a time, the rest one by one */
+inline void fm_weight_span(__global const float *res, int n, int loss, float cs,
+                           __global float *wts)
+{
+    const int nv = n & ~7;
+    for (int i = 0; i < nv; i += 8)
+        vstore8(fm_weight8(vload8(0, res + i), loss, cs), 0, wts + i);
+    for (int i = nv; i < n; ++i)
+        wts[i] = fm_weight1(res[i], loss, cs);
+}
+
 __kernel void fm_weights(__global const float *res, int n, int loss, float cs,
                          __global float *wts)
 {
     const int b = get_global_id(0) * FM_WEIGHTS_BLOCK;
     if (b >= n)
         return;
-    const int e = min(b + FM_WEIGHTS_BLOCK, n), ev = b + ((e - b) & ~7);
-    for (int i = b; i < ev; i += 8)
-        vstore8(fm_weight8(vload8(0, res + i), loss, cs), 0, wts + i);
-    for (int i = ev; i < e; ++i)
-        wts[i] = fm_weight1(res[i], loss, cs);
+    fm_weight_span(res + b, min(FM_WEIGHTS_BLOCK, n - b), loss, cs, wts + b);
 }
 
-/* One step of the robust fits' IRLS (robust.c) in one pass: per row, the
- * residuals of (T, Omega) in `mode` into res (as fm_residuals) and what
- * the host needs of them for their median (fm_bracket_row), their
- * weights for `loss` at cs = c sigma into wts (as fm_weights) and the
- * row's weighted moments into partial[row * FM_NMOM] (as fm_moments_w,
- * every sum when full, else those of the translation-only methods: the
- * same n, G and flow sums). The row is read from memory once and its
- * residuals and weights are still in cache when the next stage reads
- * them; each value is that of the separate kernels, bit for bit. */
 /* The median's bracket of one row of residuals: counts[0] += the |r| below
  * lo, counts[1] += those in [lo, hi), counts[2] += those not NaN, and the
  * |r| in [lo, hi) into sel from the place counts[1] had (the rows' order in
@@ -224,8 +222,15 @@ inline void fm_bracket_row(__global const float *rrow, int width, float lo, floa
     }
 }
 
-/* bracket: lo < hi also counts and gathers the row's residuals for the
- * median (fm_bracket_row) into counts and sel */
+/* One step of the robust fits' IRLS (robust.c) in one pass: per row, the
+ * residuals of (T, Omega) in `mode` into res (as fm_residuals), their
+ * weights for `loss` at cs = c sigma into wts (as fm_weights) and the
+ * row's weighted moments into partial[row * FM_NMOM] (as fm_moments_w,
+ * every sum when full, else those of the translation-only methods: the
+ * same n, G and flow sums). The row is read from memory once and its
+ * residuals and weights are still in cache when the next stage reads
+ * them; each value is that of the separate kernels, bit for bit. lo < hi:
+ * also the bracket of the median (fm_bracket_row) into counts and sel. */
 __kernel void fm_irls(__global const float *flow, __global const uchar *mask, int has_mask,
                       int width, int height, fm_cam cam, float4 T, float4 omega, int mode,
                       __global const float *xt, __global const float *xs,
@@ -242,11 +247,7 @@ __kernel void fm_irls(__global const float *flow, __global const uchar *mask, in
                     fm_norm_y(row, cam), cam, T, omega, mode, xt, rrow);
     if (lo < hi)
         fm_bracket_row(rrow, width, lo, hi, counts, sel);
-    const int wv = width & ~7;
-    for (int i = 0; i < wv; i += 8)
-        vstore8(fm_weight8(vload8(0, rrow + i), loss, cs), 0, wrow + i);
-    for (int i = wv; i < width; ++i)
-        wrow[i] = fm_weight1(rrow[i], loss, cs);
+    fm_weight_span(rrow, width, loss, cs, wrow);
     double acc[FM_NMOM];
     for (int k = 0; k < FM_NMOM; ++k)
         acc[k] = 0.0;

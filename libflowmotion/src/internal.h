@@ -90,7 +90,7 @@ struct fm_plan {
     int32_t rows_per_item, moment_items; /* moments pass: rows per work-item, items */
     /* robust estimation (robust.c, auto.c), made on first use (fm__robust_prepare) */
     cl_mem res, wts;
-    cl_mem sel, sel_counts; /* the IRLS pass's median bracket: |r| in it, 4 counts */
+    cl_mem sel, sel_counts; /* the IRLS pass's median bracket: |r| in it, 3 counts */
     cl_kernel k_residuals, k_weights, k_moments_w, k_irls;
     float *res_host, *sample;
     uint8_t *inliers;

@@ -275,7 +275,7 @@ fm_status fm__pass_irls(fm_plan *p, const fm_field *f, const double T[3], const 
                         const float bracket[2], cl_mem sel, cl_mem counts, int64_t count[3],
                         fm_moments *out)
 {
-    static const cl_int zero[4] = {0, 0, 0, 0}; /* outlives the enqueued write */
+    static const cl_int zero[3] = {0, 0, 0}; /* outlives the enqueued write */
     const cl_float4 t4 = {{(cl_float)T[0], (cl_float)T[1], (cl_float)T[2], 0}};
     const cl_float4 w4 = {{(cl_float)omega[0], (cl_float)omega[1], (cl_float)omega[2], 0}};
     const cl_int cm = mode, l = loss, fl = full;
@@ -299,7 +299,7 @@ fm_status fm__pass_irls(fm_plan *p, const fm_field *f, const double T[3], const 
     if (s != FM_OK)
         return s;
     if (bracket) {
-        cl_int n[4];
+        cl_int n[3];
         err = clEnqueueReadBuffer(p->queue, counts, CL_TRUE, 0, sizeof n, n, 0, NULL, NULL);
         if (err != CL_SUCCESS)
             return fm__fail_cl(err, "reading the IRLS pass's counts");

@@ -409,7 +409,7 @@ fm_status fm__robust_prepare(fm_plan *p)
     if (err == CL_SUCCESS)
         p->sel = clCreateBuffer(p->ctx->cl, CL_MEM_READ_WRITE, npix * sizeof(float), NULL, &err);
     if (err == CL_SUCCESS)
-        p->sel_counts = clCreateBuffer(p->ctx->cl, CL_MEM_READ_WRITE, 4 * sizeof(cl_int), NULL,
+        p->sel_counts = clCreateBuffer(p->ctx->cl, CL_MEM_READ_WRITE, 3 * sizeof(cl_int), NULL,
                                        &err);
     if (err != CL_SUCCESS)
         s = fm__fail_cl(err, "allocating the robust buffers");

@@ -541,12 +541,11 @@ _MODEL_NAMES = {int(getattr(lib, n)): _model_name(getattr(lib, n)) for n in
 def _motion_dtype():
     """fm_motion's fields that a Motion takes, as a numpy record type at the
     offsets cffi gives (the rest of the struct is skipped)."""
-    ints = {1: "u1", 2: "i2", 4: "i4", 8: "i8"}
     fields = [("T", "f8", 3), ("omega", "f8", 3), ("eigenvalues", "f8", 3),
               ("eigenvectors", "f8", 9), ("condition", "f8", 0), ("residual", "f8", 0),
               ("n_valid", "i8", 0), ("n_constraints", "i8", 0), ("sigma_n", "f8", 0),
               ("translation_evidence", "f8", 0), ("iterations", "i4", 0),
-              ("model", ints[ffi.sizeof("fm_model")], 0), ("cov", "f8", 25),
+              ("model", f"i{ffi.sizeof('fm_model')}", 0), ("cov", "f8", 25),
               ("tangent", "f8", 6), ("T_sigma_deg", "f8", 0), ("sigma_px", "f8", 0),
               ("kappa", "f8", 0), ("pixel_check", "f8", 0), ("n_alternatives", "i4", 0),
               ("flags", "u4", 0)]
